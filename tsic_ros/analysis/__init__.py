@@ -1,0 +1,1 @@
+"""tsic_ros.analysis layer (SPEC §2)."""

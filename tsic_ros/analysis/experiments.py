@@ -1,0 +1,255 @@
+"""The paper's experiments, reproduced on the virtual actuator (SPEC §8).
+
+Each experiment returns a JSON-ready summary and, for the figures, the series it ran.
+Independent runs go to a process pool so a sweep uses every core.
+"""
+
+import dataclasses
+import math
+import os
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+
+from tsic_ros.analysis.simulate import simulate
+from tsic_ros.control.params import ControllerParams
+from tsic_ros.control.trajectory import Trajectory, point_to_point
+from tsic_ros.exceptions import ConfigError
+from tsic_ros.plant.params import PlantParams, Scenario
+from tsic_ros.validation import build_dataclass, require_non_negative, require_positive
+
+# Table III: Jc / Jn of the six cases.
+TABLE3_RATIOS = (0.5, 0.75, 1.0, 5.0, 10000.0, 100000.0)
+SECTIONS = ('controller', 'plant', 'scenario', 'experiment')
+
+
+@dataclasses.dataclass(frozen=True)
+class ExperimentParams:
+    """Geometry and timing of the experiments (paper §IV where it says; else ours)."""
+
+    track_start_s: float = 3.0
+    track_end_s: float = 10.0
+    track_goal_rad: float = math.pi
+    weight_mass_kg: float = 0.5
+    weight_radius_m: float = 0.2
+    weight_time_s: float = 0.5
+    weight_duration_s: float = 4.0
+    do_not_move_rad: float = 0.02
+    unstable_p2p_rad: float = 0.05
+    contact_speed_rad_s: float = 2.0
+    contact_ramp_s: float = 0.5
+    contact_wall_rad: float = 0.6
+    contact_duration_s: float = 1.2
+    friction_min_speed_rad_s: float = 20.0
+    friction_max_speed_rad_s: float = 300.0
+    friction_points: int = 8
+    friction_ramp_s: float = 0.3
+    friction_hold_s: float = 0.5
+    jobs: int = 0
+
+    def __post_init__(self):
+        for name in ('track_start_s', 'weight_time_s', 'contact_ramp_s', 'jobs'):
+            require_non_negative(name, getattr(self, name))
+        for name in ('weight_duration_s', 'do_not_move_rad', 'unstable_p2p_rad',
+                     'contact_speed_rad_s', 'contact_duration_s', 'friction_min_speed_rad_s',
+                     'friction_max_speed_rad_s', 'friction_ramp_s', 'friction_hold_s'):
+            require_positive(name, getattr(self, name))
+        if not self.track_end_s > self.track_start_s:
+            raise ConfigError('track_end_s must be after track_start_s')
+        if self.friction_points < 2:
+            raise ConfigError('friction_points must be >= 2')
+
+
+@dataclasses.dataclass(frozen=True)
+class Setup:
+    """Everything one experiment needs, validated."""
+
+    controller: ControllerParams
+    plant: PlantParams
+    scenario: Scenario
+    experiment: ExperimentParams
+
+    @classmethod
+    def from_config(cls, config):
+        """:raises ConfigError: naming `section.key` for any bad or unknown value."""
+        unknown = sorted(set(config) - set(SECTIONS))
+        if unknown:
+            raise ConfigError(f'unknown config section {unknown[0]!r} '
+                              f'(known: {", ".join(SECTIONS)})')
+        return cls(
+            controller=ControllerParams.from_mapping(config.get('controller')),
+            plant=PlantParams.from_mapping(config.get('plant')),
+            scenario=Scenario.from_mapping(config.get('scenario')),
+            experiment=build_dataclass(ExperimentParams, config.get('experiment'),
+                                       'experiment'))
+
+
+def _run(args):
+    return simulate(*args)
+
+
+def _pool_map(setup, jobs):
+    workers = setup.experiment.jobs or os.cpu_count() or 1
+    if workers == 1 or len(jobs) == 1:
+        return [simulate(*job) for job in jobs]
+    with ProcessPoolExecutor(max_workers=min(workers, len(jobs))) as pool:
+        return list(pool.map(_run, jobs))
+
+
+def _rms(x):
+    return float(np.sqrt(np.mean(np.square(x))))
+
+
+# -- Table III and the proposed Kf ----------------------------------------------------
+
+def _tracking_job(setup, ctrl):
+    ex = setup.experiment
+    traj = point_to_point(ex.track_start_s, ex.track_end_s, 0.0, ex.track_goal_rad)
+    duration = ex.track_end_s + 1.0
+    return ctrl, setup.plant, setup.scenario, traj, duration, 10
+
+
+def _weight_job(setup, ctrl):
+    ex = setup.experiment
+    scenario = dataclasses.replace(
+        setup.scenario, weight_mass_kg=ex.weight_mass_kg, weight_radius_m=ex.weight_radius_m,
+        weight_time_s=ex.weight_time_s, theta_l0_rad=0.0)
+    return ctrl, setup.plant, scenario, Trajectory([0.0], [0.0]), ex.weight_duration_s, 10
+
+
+def _weight_response(setup, run):
+    """Deflection under the weight and the paper's verdict on the response."""
+    ex = setup.experiment
+    err = run['theta_cmd_rad'] - run['theta_l_rad']
+    finite = bool(np.all(np.isfinite(err)))
+    deflection = float(np.max(np.abs(err))) if finite else float('inf')
+    t = run['t_s']
+    tail = err[t >= t[-1] - 1.0]
+    stable = finite and deflection < math.pi and float(np.ptp(tail)) < ex.unstable_p2p_rad
+    if not stable:
+        response = 'unstable'
+    elif deflection < ex.do_not_move_rad:
+        response = 'do not move'
+    else:
+        response = 'flexible motion'
+    return deflection, stable, response
+
+
+def table3(setup):
+    """Table III (six fixed-Jc cases) and the proposed Kf schedule: tracking and weight."""
+    jn = setup.controller.jn_kgm2
+    ctrls = [setup.controller.replace(kf_mode='fixed', jc_fixed_kgm2=ratio * jn)
+             for ratio in TABLE3_RATIOS]
+    ctrls.append(setup.controller.replace(kf_mode='schedule'))
+    jobs = [_tracking_job(setup, c) for c in ctrls] + [_weight_job(setup, c) for c in ctrls]
+    runs = _pool_map(setup, jobs)
+    tracks, weights = runs[:len(ctrls)], runs[len(ctrls):]
+    rows = []
+    for i, ratio in enumerate(TABLE3_RATIOS):
+        deflection, stable, response = _weight_response(setup, weights[i])
+        rows.append({
+            'case': i + 1, 'ratio': ratio, 'Jc': ratio * jn,
+            'rmse_rad': _rms(tracks[i]['theta_cmd_rad'] - tracks[i]['theta_l_rad']),
+            'deflection_rad': deflection, 'stable': stable, 'response': response})
+    deflection, stable, response = _weight_response(setup, weights[-1])
+    proposed = {
+        'rmse_rad': _rms(tracks[-1]['theta_cmd_rad'] - tracks[-1]['theta_l_rad']),
+        'deflection_rad': deflection, 'stable': stable, 'response': response,
+        'kf_min_tracking': float(np.min(tracks[-1]['kf'])),
+        'kf_min_weight': float(np.min(weights[-1]['kf']))}
+    summary = {'Jn': jn, 'cases': rows, 'proposed': proposed}
+    return summary, {'tracking': tracks, 'weight': weights}
+
+
+# -- contact with the aluminium-like wall ---------------------------------------------
+
+def contact_trajectory(ex):
+    """Accelerate to the contact speed by a quintic, then go on at constant speed."""
+    ramp = max(ex.contact_ramp_s, 1e-3)
+    distance = 0.5 * ex.contact_speed_rad_s * ramp
+    return Trajectory([0.0, ramp], [0.0, distance], [0.0, ex.contact_speed_rad_s])
+
+
+def _contact_metrics(run):
+    return {
+        'peak_sensor_Nm': float(np.max(np.abs(run['tau_sensor_nm']))),
+        'peak_contact_Nm': float(np.max(run['tau_contact_nm'])),
+        'peak_estimate_Nm': float(np.max(np.abs(run['tau_ext_hat_nm']))),
+        'kf_min': float(np.min(run['kf'])),
+    }
+
+
+def contact(setup):
+    """The link driven into the wall with and without the backlash (ATE) compensation.
+
+    "with" feeds τ̂bl into the Kf schedule and into the impedance input; "with_kf_only"
+    feeds it into the schedule alone (SPEC §3.4 default), reported for comparison.
+    """
+    ex = setup.experiment
+    scenario = dataclasses.replace(setup.scenario, wall=True, wall_angle_rad=ex.contact_wall_rad)
+    traj = contact_trajectory(ex)
+    base = setup.controller.replace(kf_mode='schedule')
+    arms = {
+        'without': base.replace(ate_compensation=False, ate_in_impedance=False),
+        'with': base.replace(ate_compensation=True, ate_in_impedance=True),
+        'with_kf_only': base.replace(ate_compensation=True, ate_in_impedance=False),
+    }
+    jobs = [(c, setup.plant, scenario, traj, ex.contact_duration_s, 1) for c in arms.values()]
+    runs = dict(zip(arms, _pool_map(setup, jobs)))
+    summary = {name: _contact_metrics(run) for name, run in runs.items()}
+    summary['speed_rad_s'] = ex.contact_speed_rad_s
+    without = summary['without']['peak_sensor_Nm']
+
+    def reduction(name):
+        return 100.0 * (without - summary[name]['peak_sensor_Nm']) / without
+
+    summary['reduction_pct'] = reduction('with')
+    summary['reduction_kf_only_pct'] = reduction('with_kf_only')
+    summary['angle_rms_diff_rad'] = _rms(runs['with']['theta_l_rad']
+                                         - runs['without']['theta_l_rad'])
+    return summary, runs
+
+
+# -- friction identification (Fig. 4) -------------------------------------------------
+
+def friction(setup):
+    """Constant-speed runs; the DOB estimate averaged per speed; Dv and τfc fitted."""
+    ex = setup.experiment
+    plant = setup.plant
+    n = plant.n
+    speeds = np.linspace(ex.friction_min_speed_rad_s, ex.friction_max_speed_rad_s,
+                         ex.friction_points)
+    motor_speeds = [float(s) for s in np.concatenate([-speeds[::-1], speeds])]
+    # Stiff position control (no compliance) so the joint holds its speed.
+    ctrl = setup.controller.replace(kf_mode='fixed', jc_fixed_kgm2=setup.controller.jc_max_kgm2)
+    scenario = dataclasses.replace(setup.scenario, wall=False, weight_mass_kg=0.0,
+                                   gravity=False)
+    duration = ex.friction_ramp_s + ex.friction_hold_s
+    jobs = []
+    for w_m in motor_speeds:
+        w_l = w_m / n
+        traj = Trajectory([0.0, ex.friction_ramp_s],
+                          [0.0, 0.5 * w_l * ex.friction_ramp_s], [0.0, w_l])
+        jobs.append((ctrl, plant, scenario, traj, duration, 1))
+    runs = _pool_map(setup, jobs)
+    points = []
+    for w_m, run in zip(motor_speeds, runs):
+        hold = run['t_s'] >= ex.friction_ramp_s + 0.2 * ex.friction_hold_s
+        points.append([w_m, float(np.mean(run['tau_dis_nm'][hold]))])
+    pts = np.array(points)
+    # τ = Dv·ω + τfc·sgn(ω): linear least squares in (Dv, τfc).
+    design = np.column_stack([pts[:, 0], np.sign(pts[:, 0])])
+    (dv, tau_fc), *_ = np.linalg.lstsq(design, pts[:, 1], rcond=None)
+    # What the DOB sees at constant speed is the friction of the whole drive train at the
+    # motor: the motor's own plus the load side's, reflected through the gear.
+    true = {'Dv': plant.dv_m_nms_rad + plant.dv_l_nms_rad / n ** 2,
+            'tau_fc': plant.tau_c_m_nm + plant.tau_c_l_nm / n}
+    summary = {
+        'true': true, 'identified': {'Dv': float(dv), 'tau_fc': float(tau_fc)},
+        'error_pct': {'Dv': 100.0 * abs(dv - true['Dv']) / true['Dv'],
+                      'tau_fc': 100.0 * abs(tau_fc - true['tau_fc']) / true['tau_fc']},
+        'points': points}
+    return summary, {'points': pts}
+
+
+EXPERIMENTS = {'friction': friction, 'table3': table3, 'contact': contact}

@@ -1,0 +1,120 @@
+"""PNG figures of the offline experiments, laid out like the paper's Figs. 4–13."""
+
+import os
+
+import numpy as np
+
+from tsic_ros.analysis.experiments import TABLE3_RATIOS
+
+
+def _pyplot():
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def _save(fig, out_dir, name):
+    path = os.path.join(out_dir, name)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    _pyplot().close(fig)
+    return path
+
+
+def friction_figure(summary, out_dir):
+    """Fig. 4: DOB-measured friction per speed and the fitted model."""
+    plt = _pyplot()
+    pts = np.array(summary['points'])
+    fit = summary['identified']
+    w = np.linspace(pts[:, 0].min(), pts[:, 0].max(), 400)
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.plot(pts[:, 0], pts[:, 1] * 1e3, 'o', label='measured (DOB, mean per speed)')
+    ax.plot(w, (fit['Dv'] * w + fit['tau_fc'] * np.sign(w)) * 1e3, '-', label='fitted model')
+    ax.set_xlabel('motor speed [rad/s]')
+    ax.set_ylabel('friction torque [mN·m]')
+    ax.grid(True)
+    ax.legend()
+    return [_save(fig, out_dir, 'fig04_friction.png')]
+
+
+def table3_figures(summary, runs, out_dir):
+    """Figs. 7, 8 (the six cases) and 10 (the proposed Kf)."""
+    plt = _pyplot()
+    paths = []
+    for key, name, title in (('tracking', 'fig07_tracking.png', 'Trajectory tracking'),
+                             ('weight', 'fig08_weight.png', 'External torque response')):
+        fig, ax = plt.subplots(figsize=(7, 4.5))
+        first = runs[key][0]
+        ax.plot(first['t_s'], first['theta_cmd_rad'], 'k--', label='command')
+        for case, (ratio, run) in enumerate(zip(TABLE3_RATIOS, runs[key]), start=1):
+            ax.plot(run['t_s'], run['theta_l_rad'], label=f'case {case} (Jc/Jn={ratio:g})')
+        ax.set_title(title)
+        ax.set_xlabel('time [s]')
+        ax.set_ylabel('load angle [rad]')
+        ax.grid(True)
+        ax.legend(fontsize=8)
+        paths.append(_save(fig, out_dir, name))
+    fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex='col')
+    for col, key in enumerate(('tracking', 'weight')):
+        run = runs[key][-1]
+        axes[0, col].plot(run['t_s'], run['theta_cmd_rad'], 'k--', label='command')
+        axes[0, col].plot(run['t_s'], run['theta_l_rad'], label='load angle')
+        axes[0, col].set_ylabel('angle [rad]')
+        axes[0, col].set_title('proposed Kf: ' + key)
+        axes[0, col].legend()
+        axes[1, col].semilogy(run['t_s'], run['kf'])
+        axes[1, col].set_ylabel('Kf [kg·m²]')
+        axes[1, col].set_xlabel('time [s]')
+        for ax in axes[:, col]:
+            ax.grid(True)
+    paths.append(_save(fig, out_dir, 'fig10_proposed_kf.png'))
+    return paths
+
+
+def contact_figures(runs, out_dir):
+    """Figs. 12 (torques) and 13 (angle, Kf, angular transmission error) near contact."""
+    plt = _pyplot()
+    base = runs['without']
+    onset = np.argmax(base['tau_contact_nm'] > 0.0)
+    t0 = base['t_s'][onset]
+    window = (base['t_s'] > t0 - 0.01) & (base['t_s'] < t0 + 0.05)
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for name, style in (('without', '-'), ('with', '--')):
+        run = runs[name]
+        t = (run['t_s'][window] - t0) * 1e3
+        ax.plot(t, run['tau_sensor_nm'][window], style, label=f'torque sensor ({name} ATE)')
+        ax.plot(t, run['tau_ext_hat_nm'][window], style, label=f'MEDOB ({name} ATE)')
+    ax.set_xlabel('time from contact [ms]')
+    ax.set_ylabel('torque [N·m]')
+    ax.grid(True)
+    ax.legend(fontsize=8)
+    paths = [_save(fig, out_dir, 'fig12_contact_torque.png')]
+    fig, axes = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
+    wide = (base['t_s'] > t0 - 0.1) & (base['t_s'] < t0 + 0.3)
+    for name, style in (('without', '-'), ('with', '--')):
+        run = runs[name]
+        t = run['t_s'][wide] - t0
+        axes[0].plot(t, run['theta_l_rad'][wide], style, label=f'{name} ATE')
+        axes[1].semilogy(t, run['kf'][wide], style, label=f'{name} ATE')
+        axes[2].plot(t, run['ate_rad'][wide] * 1e3, style, label=f'{name} ATE')
+    axes[0].plot(base['t_s'][wide] - t0, base['theta_cmd_rad'][wide], 'k:', label='command')
+    axes[0].set_ylabel('angle [rad]')
+    axes[1].set_ylabel('Kf [kg·m²]')
+    axes[2].set_ylabel('θm/n − θl [mrad]')
+    axes[2].set_xlabel('time from contact [s]')
+    for ax in axes:
+        ax.grid(True)
+        ax.legend(fontsize=8)
+    paths.append(_save(fig, out_dir, 'fig13_contact_angle.png'))
+    return paths
+
+
+def experiment_figures(name, summary, runs, out_dir):
+    """Write the figures of experiment `name` into `out_dir`; returns their paths."""
+    os.makedirs(out_dir, exist_ok=True)
+    if name == 'friction':
+        return friction_figure(summary, out_dir)
+    if name == 'table3':
+        return table3_figures(summary, runs, out_dir)
+    return contact_figures(runs, out_dir)

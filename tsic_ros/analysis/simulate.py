@@ -1,0 +1,53 @@
+"""Closed-loop offline simulation: the joint controller on the virtual actuator.
+
+Exactly the loop the CAN nodes run in lockstep: read the encoders, step the controller,
+hold its torque on the plant for one period. The controller sees only encoder counts.
+"""
+
+import math
+from array import array
+
+from tsic_ros.control.joint_controller import JointController
+from tsic_ros.plant.actuator import Actuator
+
+TWO_PI = 2.0 * math.pi
+
+SIGNALS = ('t_s', 'theta_cmd_rad', 'theta_l_rad', 'theta_m_rad', 'tau_m_nm', 'tau_ext_hat_nm',
+           'tau_bl_nm', 'kf', 'theta_c_rad', 'tau_dis_nm', 'tau_sensor_nm', 'tau_s_nm',
+           'tau_ext_true_nm', 'tau_contact_nm', 'ate_rad')
+
+
+def simulate(ctrl_params, plant_params, scenario, trajectory, duration_s, decimate=1):
+    """Run the loop for `duration_s` and return {signal: numpy array} for `SIGNALS`.
+
+    :param trajectory: any object with `sample(t) -> (pos, vel, acc)` in rad, rad/s, rad/s²
+    :param decimate: keep every `decimate`-th period in the record
+    """
+    import numpy as np
+
+    ts = ctrl_params.ts_s
+    plant = Actuator(plant_params, scenario, ts)
+    ctrl = JointController(ctrl_params)
+    rad_m = TWO_PI / plant_params.counts_per_rev_m
+    rad_l = TWO_PI / plant_params.counts_per_rev_l
+    ctrl.reset(plant.motor_counts() * rad_m, plant.load_counts() * rad_l)
+    rec = {name: array('d') for name in SIGNALS}
+    columns = [rec[name].append for name in SIGNALS]
+    steps = int(round(duration_s / ts))
+    sample = trajectory.sample
+    for k in range(steps):
+        t = k * ts
+        theta_m = plant.motor_counts() * rad_m
+        theta_l = plant.load_counts() * rad_l
+        p_cmd, v_cmd, a_cmd = sample(t)
+        tau = ctrl.step(theta_m, theta_l, p_cmd, v_cmd, a_cmd)
+        if k % decimate == 0:
+            s = ctrl.snapshot()
+            values = (t, p_cmd, plant.theta_l_rad, plant.theta_m_rad, tau, s.tau_ext_nm,
+                      s.tau_bl_nm, s.kf_kgm2, s.theta_c_rad, s.tau_dis_nm,
+                      plant.sensor_torque_nm(), plant.tau_s_nm, plant.tau_ext_nm,
+                      plant.tau_contact_nm, s.ate_rad)
+            for append, value in zip(columns, values):
+                append(value)
+        plant.step(tau)
+    return {name: np.frombuffer(rec[name], dtype=float) for name in SIGNALS}

@@ -1,0 +1,140 @@
+"""The composed joint controller: one `step()` per control period (SPEC §3, steps 1–8)."""
+
+import dataclasses
+
+from tsic_ros.control.backlash import AteEstimator
+from tsic_ros.control.dob import DisturbanceObserver
+from tsic_ros.control.filters import PseudoDerivative
+from tsic_ros.control.friction import FrictionModel
+from tsic_ros.control.impedance import Impedance
+from tsic_ros.control.kf_schedule import FixedKf, KfSchedule
+from tsic_ros.control.medob import MultiEncoderObserver
+
+
+@dataclasses.dataclass
+class ControllerState:
+    """A snapshot of the controller's internals after a step (for logging and tests)."""
+
+    omega_m_rad_s: float
+    omega_l_rad_s: float
+    tau_f_nm: float
+    tau_ext_nm: float
+    tau_bl_nm: float
+    ate_rad: float
+    kf_kgm2: float
+    theta_c_rad: float
+    omega_c_rad_s: float
+    alpha_c_rad_s2: float
+    alpha_ref_rad_s2: float
+    tau_dis_nm: float
+    tau_m_ref_nm: float
+    tau_m_nm: float
+    saturated: bool
+    fault: bool
+
+
+class JointController:
+    """DOB + MEDOB + Kf-scheduled impedance + ATE compensation for one joint.
+
+    `step()` takes the two encoder angles and the command, and returns the saturated motor
+    torque to send. That value is also what the observers see as the applied torque next
+    period, so saturation never winds anything up. No clock is read: the period is
+    `params.ts_s`.
+
+    :param params: a validated :class:`~tsic_ros.control.params.ControllerParams`
+    """
+
+    def __init__(self, params):
+        p = self.params = params
+        ts = p.ts_s
+        self._pd_m = PseudoDerivative(p.g_pd_rad_s, ts)
+        self._pd_l = PseudoDerivative(p.g_pd_rad_s, ts)
+        self._friction = FrictionModel(p.dv_nms_rad, p.tau_fc_nm, p.omega_dz_rad_s)
+        self._medob = MultiEncoderObserver(p.n, p.jm_kgm2, p.jl_kgm2, p.g_medob_rad_s, ts)
+        self._dob = DisturbanceObserver(p.jm_kgm2, p.g_dob_rad_s, ts)
+        self._ate = AteEstimator(p.n, p.jl_kgm2, p.g_pd_rad_s, ts)
+        if p.kf_mode == 'fixed':
+            self._kf = FixedKf(p.jc_fixed_kgm2)
+        else:
+            self._kf = KfSchedule(p.jc_max_kgm2, p.jc_min_kgm2, p.a_per_nm)
+        self._impedance = Impedance(p.omega_tau_rad_s, p.zeta_tau, ts)
+        self._kp = p.kp_gain
+        self._kd = p.kd_gain
+        self._njm = p.n * p.jm_kgm2
+        self._tau_max = p.tau_m_max_nm
+        self.reset()
+
+    def reset(self, theta_m_rad=None, theta_l_rad=None):
+        """Forget all history; known starting angles prime the derivatives."""
+        self._pd_m.reset(theta_m_rad)
+        self._pd_l.reset(theta_l_rad)
+        self._ate.reset(theta_m_rad, theta_l_rad)
+        self._medob.reset()
+        self._dob.reset()
+        self._impedance.reset()
+        self._tau_applied = 0.0
+        self._fault = False
+        self._last = None
+
+    @property
+    def fault(self):
+        """True once a step produced a non-finite torque; latched until `reset()`."""
+        return self._fault
+
+    def step(self, theta_m_rad, theta_l_rad, theta_cmd_rad, omega_cmd_rad_s=0.0,
+             alpha_cmd_rad_s2=0.0):
+        """One control period.
+
+        :param theta_m_rad: motor-side angle, rad at the motor
+        :param theta_l_rad: load-side angle, rad
+        :param theta_cmd_rad: angle command, rad (load side)
+        :param omega_cmd_rad_s: velocity command, rad/s
+        :param alpha_cmd_rad_s2: acceleration command, used when `feedforward` is on
+        :returns: the saturated motor torque command in N·m (0 after a fault)
+        """
+        p = self.params
+        tau_applied = self._tau_applied
+        omega_m = self._pd_m.step(theta_m_rad)
+        omega_l = self._pd_l.step(theta_l_rad)
+        tau_f = self._friction.torque(omega_m)
+        tau_ext = self._medob.step(tau_applied, tau_f, omega_m, omega_l)
+        tau_bl = self._ate.step(theta_m_rad, theta_l_rad)
+        kf = self._kf.gain(tau_ext + tau_bl if p.ate_compensation else tau_ext)
+        tau_imp = tau_ext + tau_bl if p.ate_in_impedance else tau_ext
+        alpha_c, omega_c, theta_c = self._impedance.step(tau_imp, kf)
+        alpha_ref = (-alpha_c + self._kp * (theta_cmd_rad - theta_l_rad - theta_c)
+                     + self._kd * (omega_cmd_rad_s - omega_l - omega_c))
+        if p.feedforward:
+            alpha_ref += alpha_cmd_rad_s2
+        tau_dis = self._dob.step(tau_applied, omega_m)
+        tau_ref = self._njm * alpha_ref + tau_dis
+        tau_max = self._tau_max
+        if tau_ref > tau_max:
+            tau = tau_max
+        elif tau_ref < -tau_max:
+            tau = -tau_max
+        elif tau_ref == tau_ref:
+            tau = tau_ref
+        else:
+            # NaN reached the law (bad input upstream): send nothing, say so.
+            tau = 0.0
+            self._fault = True
+        if self._fault:
+            tau = 0.0
+        self._tau_applied = tau
+        self._last = (omega_m, omega_l, tau_f, tau_ext, tau_bl, kf, theta_c, omega_c,
+                      alpha_c, alpha_ref, tau_dis, tau_ref, tau)
+        return tau
+
+    def snapshot(self):
+        """The internals of the last step as a :class:`ControllerState` (None before)."""
+        if self._last is None:
+            return None
+        (omega_m, omega_l, tau_f, tau_ext, tau_bl, kf, theta_c, omega_c, alpha_c,
+         alpha_ref, tau_dis, tau_ref, tau) = self._last
+        return ControllerState(
+            omega_m_rad_s=omega_m, omega_l_rad_s=omega_l, tau_f_nm=tau_f,
+            tau_ext_nm=tau_ext, tau_bl_nm=tau_bl, ate_rad=self._ate.error_rad,
+            kf_kgm2=kf, theta_c_rad=theta_c, omega_c_rad_s=omega_c, alpha_c_rad_s2=alpha_c,
+            alpha_ref_rad_s2=alpha_ref, tau_dis_nm=tau_dis, tau_m_ref_nm=tau_ref,
+            tau_m_nm=tau, saturated=tau != tau_ref and not self._fault, fault=self._fault)

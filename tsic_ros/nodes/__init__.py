@@ -1,0 +1,1 @@
+"""tsic_ros.nodes layer (SPEC §2)."""
