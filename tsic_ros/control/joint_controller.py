@@ -2,6 +2,7 @@
 
 import dataclasses
 
+from tsic_ros.exceptions import ConfigError
 from tsic_ros.control.backlash import AteEstimator
 from tsic_ros.control.dob import DisturbanceObserver
 from tsic_ros.control.filters import PseudoDerivative
@@ -9,6 +10,11 @@ from tsic_ros.control.friction import FrictionModel
 from tsic_ros.control.impedance import Impedance
 from tsic_ros.control.kf_schedule import FixedKf, KfSchedule
 from tsic_ros.control.medob import MultiEncoderObserver
+
+
+# Parameters that size the filters' state: changing them needs a fresh controller.
+STRUCTURAL = ('ts_s', 'n', 'jm_kgm2', 'jl_kgm2', 'g_pd_rad_s', 'g_dob_rad_s', 'g_medob_rad_s',
+              'omega_tau_rad_s', 'zeta_tau')
 
 
 @dataclasses.dataclass
@@ -49,20 +55,39 @@ class JointController:
         ts = p.ts_s
         self._pd_m = PseudoDerivative(p.g_pd_rad_s, ts)
         self._pd_l = PseudoDerivative(p.g_pd_rad_s, ts)
-        self._friction = FrictionModel(p.dv_nms_rad, p.tau_fc_nm, p.omega_dz_rad_s)
         self._medob = MultiEncoderObserver(p.n, p.jm_kgm2, p.jl_kgm2, p.g_medob_rad_s, ts)
         self._dob = DisturbanceObserver(p.jm_kgm2, p.g_dob_rad_s, ts)
         self._ate = AteEstimator(p.n, p.jl_kgm2, p.g_pd_rad_s, ts)
+        self._impedance = Impedance(p.omega_tau_rad_s, p.zeta_tau, ts)
+        self._njm = p.n * p.jm_kgm2
+        self._apply_gains(p)
+        self.reset()
+
+    def _apply_gains(self, p):
         if p.kf_mode == 'fixed':
             self._kf = FixedKf(p.jc_fixed_kgm2)
         else:
             self._kf = KfSchedule(p.jc_max_kgm2, p.jc_min_kgm2, p.a_per_nm)
-        self._impedance = Impedance(p.omega_tau_rad_s, p.zeta_tau, ts)
+        self._friction = FrictionModel(p.dv_nms_rad, p.tau_fc_nm, p.omega_dz_rad_s)
         self._kp = p.kp_gain
         self._kd = p.kd_gain
-        self._njm = p.n * p.jm_kgm2
         self._tau_max = p.tau_m_max_nm
-        self.reset()
+        self._ate_gate = p.ate_gate_nm
+
+    def retune(self, params):
+        """Switch to `params` without touching the observers' state (bumpless).
+
+        Only gains, limits, the friction model and the Kf schedule can change this way;
+        the period, inertias, ratio and filter bandwidths shape the state itself.
+
+        :raises ConfigError: naming the first structural parameter that differs.
+        """
+        for name in STRUCTURAL:
+            if getattr(params, name) != getattr(self.params, name):
+                raise ConfigError(f'{name} cannot change while the loop runs; '
+                                  'deactivate, change it, then activate')
+        self.params = params
+        self._apply_gains(params)
 
     def reset(self, theta_m_rad=None, theta_l_rad=None):
         """Forget all history; known starting angles prime the derivatives."""
@@ -99,8 +124,14 @@ class JointController:
         tau_f = self._friction.torque(omega_m)
         tau_ext = self._medob.step(tau_applied, tau_f, omega_m, omega_l)
         tau_bl = self._ate.step(theta_m_rad, theta_l_rad)
-        kf = self._kf.gain(tau_ext + tau_bl if p.ate_compensation else tau_ext)
-        tau_imp = tau_ext + tau_bl if p.ate_in_impedance else tau_ext
+        # The ATE term counts only once the MEDOB itself sees more than the free-motion
+        # estimation error: the gear crossing its backlash at a torque reversal gives ATE
+        # spikes as large as a contact's, which would soften the joint in free motion.
+        tau_c = tau_ext
+        if abs(tau_ext) >= self._ate_gate:
+            tau_c += tau_bl
+        kf = self._kf.gain(tau_c if p.ate_compensation else tau_ext)
+        tau_imp = tau_c if p.ate_in_impedance else tau_ext
         alpha_c, omega_c, theta_c = self._impedance.step(tau_imp, kf)
         alpha_ref = (-alpha_c + self._kp * (theta_cmd_rad - theta_l_rad - theta_c)
                      + self._kd * (omega_cmd_rad_s - omega_l - omega_c))

@@ -41,6 +41,8 @@ class ControllerParams:
     jc_fixed_kgm2: float = 0.03
     ate_compensation: bool = True
     ate_in_impedance: bool = False
+    # τ̂bl joins τ̂ext only while |τ̂ext| >= ate_gate_nm (0: always, as the paper writes it).
+    ate_gate_nm: float = 0.2
     feedforward: bool = False
     tau_m_max_nm: float = 0.64
 
@@ -50,7 +52,7 @@ class ControllerParams:
                      'zeta_tau', 'jc_fixed_kgm2', 'tau_m_max_nm'):
             require_positive(name, getattr(self, name))
         for name in ('tau_fc_nm', 'dv_nms_rad', 'omega_dz_rad_s', 'kp', 'kd',
-                     'omega_p_rad_s', 'zeta_p', 'a_per_nm'):
+                     'omega_p_rad_s', 'zeta_p', 'a_per_nm', 'ate_gate_nm'):
             require_non_negative(name, getattr(self, name))
         if self.jc_min_kgm2 > self.jc_max_kgm2:
             raise ConfigError(f'jc_min_kgm2 ({self.jc_min_kgm2}) must not exceed '

@@ -1,0 +1,46 @@
+# Parameters of the `controller` node (ROS 2 parameter file). Defaults of the control law
+# are the paper's Tables I and II; see README "Controller parameters" for each entry.
+controller:
+  ros__parameters:
+    autostart: true
+    joint_name: tsic_joint
+    can:
+      interface: virtual      # socketcan on can0 / vcan0 in production and the vcan tests
+      channel: tsic0
+      node_id: 1
+      bitrate: 0              # 0: leave the interface's bitrate alone
+    encoder:
+      counts_per_rev_m: 65536
+      counts_per_rev_l: 1048576
+    loop:
+      mode: timer             # timer (absolute deadlines) | free_run (lockstep, tests)
+      rate_hz: 1000.0
+      reply_timeout_s: 0.0    # 0: 0.6 period on a timer, 1 s in free_run
+      max_missed_cycles: 10   # a silent drive → zero torque and fault after this many
+      publish_every: 1
+      expect_sensor: true
+      realtime: true          # SCHED_FIFO + mlockall where the OS allows it
+      priority: 80
+      cpu: -1
+    control:
+      n: 75.8
+      jm_kgm2: 3.33e-6
+      jl_kgm2: 1.03e-2
+      g_pd_rad_s: 1000.0
+      g_dob_rad_s: 300.0
+      g_medob_rad_s: 300.0
+      tau_fc_nm: 0.0011
+      dv_nms_rad: 2.0e-5
+      omega_dz_rad_s: 3.0
+      kp: 150.0
+      kd: 30.0
+      jc_max_kgm2: 1000.0
+      jc_min_kgm2: 0.0225
+      a_per_nm: 17.0
+      omega_tau_rad_s: 3.0
+      zeta_tau: 1.0
+      kf_mode: schedule
+      ate_compensation: true
+      ate_in_impedance: false
+      ate_gate_nm: 0.2
+      tau_m_max_nm: 0.64

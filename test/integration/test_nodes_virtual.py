@@ -1,0 +1,92 @@
+"""Controller and plant nodes closing the loop over python-can's in-process `virtual` bus.
+
+Quick coverage of the nodes; the same loop over real SocketCAN runs in the vcan suite.
+"""
+
+import math
+
+import numpy as np
+import pytest
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+
+from nodes_harness import Rig, rmse, trajectory_msg, wait_for
+from tsic_ros.analysis.simulate import simulate
+from tsic_ros.control.params import ControllerParams
+from tsic_ros.control.trajectory import point_to_point
+from tsic_ros.plant.params import PlantParams, Scenario
+
+
+@pytest.fixture
+def rig():
+    rig = Rig()
+    wait_for(lambda: rig.loop is not None and rig.cycles() > 20, 30, 'the loop to start')
+    yield rig
+    rig.close()
+
+
+def test_trajectory_is_tracked_like_offline(rig):
+    rig.traj_pub.publish(trajectory_msg('tsic_joint', [(2.0, 1.0)]))
+    wait_for(lambda: rig.states and rig.states[-1][1]['theta_cmd_rad'] > 0.5, 60,
+             'the trajectory to start')
+    rig.run_cycles(2500)
+    moving = [s for _, s in rig.states if 0.0 < s['theta_cmd_rad'] < 1.0 - 1e-9]
+    assert len(moving) > 200
+    over_can = rmse([(s['theta_cmd_rad'], s['theta_l_rad']) for s in moving])
+    offline = simulate(ControllerParams(ts_s=1e-3), PlantParams(), Scenario(),
+                       point_to_point(0.5, 2.5, 0.0, 1.0), 3.0)
+    err = (offline['theta_cmd_rad'] - offline['theta_l_rad'])[
+        (offline['t_s'] > 0.5) & (offline['t_s'] < 2.5)]
+    offline_rmse = float(np.sqrt(np.mean(err ** 2)))
+    assert over_can < 2.0 * offline_rmse
+    assert abs(rig.states[-1][1]['theta_l_rad'] - 1.0) < 0.01
+    assert not rig.loop.faulted
+
+
+def test_bad_setpoints_and_trajectories_are_rejected(rig):
+    before = rig.controller.rejected_inputs
+    bad = JointState(name=['tsic_joint'], position=[math.nan])
+    rig.setpoint_pub.publish(bad)
+    rig.setpoint_pub.publish(JointState(name=['tsic_joint'], position=[math.inf]))
+    rig.setpoint_pub.publish(JointState(name=['other_joint'], position=[0.1]))
+    rig.traj_pub.publish(trajectory_msg('tsic_joint', [(1.0, 0.2), (0.5, 0.3)]))
+    rig.traj_pub.publish(trajectory_msg('wrong_joint', [(1.0, 0.2)]))
+    wait_for(lambda: rig.controller.rejected_inputs - before >= 5, 20, 'five rejections')
+    rig.run_cycles(200)
+    assert not rig.loop.faulted
+    assert all(abs(s['theta_cmd_rad']) < 1e-9 for _, s in rig.states[-50:])
+    assert all(math.isfinite(s['tau_m_nm']) for _, s in rig.states)
+
+
+def test_parameter_out_of_range_is_rejected_and_old_value_kept(rig):
+    result = rig.controller.set_parameters([Parameter('control.jc_min_kgm2', value=5000.0)])
+    assert not result[0].successful
+    assert 'jc_min_kgm2' in result[0].reason
+    assert rig.controller.get_parameter('control.jc_min_kgm2').value == 0.0225
+    result = rig.controller.set_parameters([Parameter('control.g_dob_rad_s', value=-1.0)])
+    assert not result[0].successful and 'g_dob_rad_s' in result[0].reason
+    # A gain is live-tunable: accepted and handed to the running loop.
+    result = rig.controller.set_parameters([Parameter('control.kp', value=120.0)])
+    assert result[0].successful
+    wait_for(lambda: rig.loop.controller.params.kp == 120.0, 10, 'the retune')
+
+
+def test_unknown_ids_and_wrong_lengths_are_counted_not_fatal(rig):
+    from tsic_ros.hal.transport import CanTransport
+    with CanTransport('virtual', rig.channel) as intruder:
+        intruder.send(0x123, b'\x01\x02')
+        intruder.send(0x181, b'\x00\x01')  # FEEDBACK id with a wrong DLC
+    rig.run_cycles(100)
+    counters = rig.loop.link.diagnostics()
+    assert counters['unknown_id'] >= 1
+    assert counters['bad_dlc'] >= 1
+    assert not rig.loop.faulted
+
+
+def test_silent_drive_faults_with_zero_torque(rig):
+    max_missed = rig.controller.get_parameter('loop.max_missed_cycles').value
+    rig.plant.close()  # the drive stops answering
+    wait_for(lambda: rig.loop.faulted, 30, 'the fault')
+    assert 'silent' in rig.loop.fault_reason
+    assert rig.loop.stats.missed_feedback <= max_missed + 1
+    assert rig.loop._tau == 0.0

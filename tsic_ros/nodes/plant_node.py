@@ -1,0 +1,133 @@
+"""`plant`: the virtual actuator behind the CAN contract, in lockstep with SYNC (SPEC §5).
+
+It publishes the simulated clock on /clock (one tick per SYNC, so the nodes that run with
+use_sim_time see simulated time however fast the host is) and the ground truth on
+/tsic/plant/ground_truth, which the controller never reads.
+"""
+
+import sys
+import threading
+
+import rclpy
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from tsic_ros.exceptions import ConfigError, TsicError
+from tsic_ros.hal.device import DeviceEndpoint
+from tsic_ros.hal.transport import CanTransport
+from tsic_ros.nodes import messages, ros_params
+from tsic_ros.nodes.virtual_drive import DriveConfig, VirtualDrive
+from tsic_ros.plant.actuator import Actuator
+from tsic_ros.plant.params import PlantParams, Scenario
+from tsic_ros.validation import build_dataclass
+
+CAN_DEFAULTS = {'interface': 'virtual', 'channel': 'tsic0', 'node_id': 1}
+
+
+class PlantNode(Node):
+    """Node `plant`; parameters in config/plant.yaml."""
+
+    def __init__(self, **kwargs):
+        super().__init__('plant', **kwargs)
+        for key, value in CAN_DEFAULTS.items():
+            self.declare_parameter(f'can.{key}', value, ros_params.descriptor(
+                key, value, f'CAN {key} (python-can)', read_only=True))
+        self.declare_parameter('rate_hz', 1000.0, ros_params.descriptor(
+            'rate_hz', 1000.0, 'control rate: one period per SYNC; equal to the '
+            "controller's loop.rate_hz", 1.0, 20000.0, read_only=True))
+        self.declare_parameter('publish_every', 1, ros_params.descriptor(
+            'publish_every', 1, 'publish ground truth every N periods', 1, 100000))
+        self._names = {
+            'plant': ros_params.declare_dataclass(self, 'plant', PlantParams()),
+            'scenario': ros_params.declare_dataclass(self, 'scenario', Scenario()),
+            'drive': ros_params.declare_dataclass(self, 'drive', DriveConfig()),
+        }
+        self._classes = {'plant': PlantParams, 'scenario': Scenario, 'drive': DriveConfig}
+        sections = {name: self._section(name) for name in self._names}
+        can = {key: self.get_parameter(f'can.{key}').value for key in CAN_DEFAULTS}
+        self._transport = CanTransport(can['interface'], can['channel'])
+        endpoint = DeviceEndpoint(self._transport, int(can['node_id']))
+        rate = self.get_parameter('rate_hz').value
+        self.actuator = Actuator(sections['plant'], sections['scenario'], 1.0 / rate)
+        self.drive = VirtualDrive(endpoint, self.actuator, sections['drive'], self._on_period)
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        self._pub_truth = self.create_publisher(JointState, '/tsic/plant/ground_truth', qos)
+        self._pub_clock = self.create_publisher(Clock, '/clock', qos)
+        self._publish_every = self.get_parameter('publish_every').value
+        self.add_on_set_parameters_callback(self._validate)
+        self.add_post_set_parameters_callback(self._apply)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._serve, name='tsic-plant', daemon=True)
+        self._thread.start()
+        self.get_logger().info(f'plant on CAN {self._transport.name} node {can["node_id"]}, '
+                               f'{rate:g} Hz lockstep')
+
+    def _section(self, name, overrides=None):
+        values = ros_params.read_section(self, name, self._names[name], overrides)
+        return build_dataclass(self._classes[name], values, name)
+
+    def _validate(self, parameters):
+        overrides = {p.name: p.value for p in parameters}
+        try:
+            for name in self._names:
+                self._section(name, overrides)
+            if any(n.startswith('plant.') for n in overrides):
+                raise ConfigError('plant.* is fixed once the plant runs (restart the node)')
+        except ConfigError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        return SetParametersResult(successful=True)
+
+    def _apply(self, parameters):
+        # The actuator reads its scenario at the start of each period: a swap is atomic.
+        self.actuator.scenario = self._section('scenario')
+        self.drive.config = self._section('drive')
+        self._publish_every = self.get_parameter('publish_every').value
+
+    def _serve(self):
+        try:
+            while not self._stop.is_set():
+                self.drive.serve_one(0.1)
+        except TsicError as exc:
+            if not self._stop.is_set():
+                self.get_logger().error(f'plant stopped: {exc}')
+
+    def _on_period(self, act):
+        stamp = messages.time_msg(act.t_s)
+        self._pub_clock.publish(Clock(clock=stamp))
+        if self.drive.periods % self._publish_every == 0:
+            self._pub_truth.publish(messages.labelled(
+                stamp, messages.GROUND_TRUTH_LABELS,
+                (act.theta_m_rad, act.theta_l_rad, act.omega_l_rad_s, act.tau_ext_nm,
+                 act.tau_contact_nm, act.tau_s_nm)))
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(2.0)
+        self._transport.close()
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = PlantNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except TsicError as exc:
+        print(f'plant: error: {exc}', file=sys.stderr)
+        return 2
+    finally:
+        if node is not None:
+            node.close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
