@@ -16,8 +16,8 @@ def trajectory_from_points(t_start_s, current, times_from_start_s, positions_rad
     :raises ValueError: on non-monotone times, mismatched lengths or non-finite values
     """
     n = len(times_from_start_s)
-    velocities = list(velocities) if velocities else [0.0] * n
-    accelerations = list(accelerations) if accelerations else [0.0] * n
+    velocities = [0.0] * n if velocities is None else list(velocities)
+    accelerations = [0.0] * n if accelerations is None else list(accelerations)
     times = [t_start_s + t for t in times_from_start_s]
     positions = list(positions_rad)
     if n and times_from_start_s[0] > 0.0:

@@ -140,16 +140,16 @@ class JointController:
         tau_dis = self._dob.step(tau_applied, omega_m)
         tau_ref = self._njm * alpha_ref + tau_dis
         tau_max = self._tau_max
-        if tau_ref > tau_max:
+        if tau_ref - tau_ref != 0.0:
+            # NaN or infinity reached the law (bad input upstream): send nothing, say so.
+            tau = 0.0
+            self._fault = True
+        elif tau_ref > tau_max:
             tau = tau_max
         elif tau_ref < -tau_max:
             tau = -tau_max
-        elif tau_ref == tau_ref:
-            tau = tau_ref
         else:
-            # NaN reached the law (bad input upstream): send nothing, say so.
-            tau = 0.0
-            self._fault = True
+            tau = tau_ref
         if self._fault:
             tau = 0.0
         self._tau_applied = tau

@@ -64,7 +64,7 @@ class ControllerParams:
         if self.kp_gain <= 0.0:
             raise ConfigError('kp must be > 0 (or omega_p_rad_s set)')
         # The filters are backward Euler and stay stable at any g·Ts; the impedance
-        # integrator is semi-implicit Euler, stable only while ωτ·Ts < 2.
+        # integrator is semi-implicit Euler (stable while ωτ·Ts < 2): keep a wide margin.
         if self.omega_tau_rad_s * self.ts_s >= 1.0:
             raise ConfigError(f'omega_tau_rad_s ({self.omega_tau_rad_s}) is too high for '
                               f'ts_s ({self.ts_s}): need omega_tau_rad_s * ts_s < 1')

@@ -45,8 +45,8 @@ class Trajectory:
 
     def __init__(self, times_s, positions_rad, velocities=None, accelerations=None):
         n = len(times_s)
-        velocities = list(velocities) if velocities else [0.0] * n
-        accelerations = list(accelerations) if accelerations else [0.0] * n
+        velocities = [0.0] * n if velocities is None else list(velocities)
+        accelerations = [0.0] * n if accelerations is None else list(accelerations)
         if n < 1 or len(positions_rad) != n or len(velocities) != n or len(accelerations) != n:
             raise ValueError('trajectory needs matching, non-empty times and positions')
         for value in (*times_s, *positions_rad, *velocities, *accelerations):
@@ -57,7 +57,7 @@ class Trajectory:
                 raise ValueError(f'trajectory times must increase strictly: {a} then {b}')
         self.times_s = list(times_s)
         self._end = (positions_rad[-1], velocities[-1], 0.0)
-        self._start = (positions_rad[0], velocities[0], 0.0)
+        self._start = (positions_rad[0], 0.0, 0.0)
         self._segments = [
             QuinticSegment(times_s[i], times_s[i + 1], positions_rad[i], positions_rad[i + 1],
                            velocities[i], velocities[i + 1], accelerations[i],
