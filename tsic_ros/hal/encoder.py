@@ -1,0 +1,62 @@
+"""Encoder scaling: counts on the wire ↔ angle in rad.
+
+The motor encoder gives the angle at the motor shaft (rad at the motor, before the gear),
+the load encoder the angle at the output; SPEC §3 works with both as they are (θm, θl).
+"""
+
+import math
+from typing import Union
+
+from tsic_ros.exceptions import ConfigError
+
+TAU = 2.0 * math.pi
+
+
+class Encoder:
+    """Linear map between encoder counts and shaft angle.
+
+    ``angle_rad = direction · (counts − zero_counts) · 2π / counts_per_rev``
+
+    :param counts_per_rev: counts per shaft revolution (after quadrature), > 0.
+    :param direction: +1, or −1 when the encoder counts against the joint's positive sense.
+    :param zero_counts: count value at angle 0 (homing offset).
+    :raises ConfigError: for a non-positive resolution or a direction other than ±1.
+    """
+
+    __slots__ = ('counts_per_rev', 'direction', 'zero_counts', 'rad_per_count',
+                 '_counts_per_rad')
+
+    def __init__(self, counts_per_rev: int, *, direction: int = 1, zero_counts: int = 0):
+        if (isinstance(counts_per_rev, bool) or not isinstance(counts_per_rev, int)
+                or counts_per_rev <= 0):
+            raise ConfigError(f'counts_per_rev: {counts_per_rev!r} is not a positive integer')
+        if direction not in (1, -1):
+            raise ConfigError(f'direction: {direction!r} is not +1 or -1')
+        if isinstance(zero_counts, bool) or not isinstance(zero_counts, int):
+            raise ConfigError(f'zero_counts: {zero_counts!r} is not an integer')
+        self.counts_per_rev = counts_per_rev
+        self.direction = direction
+        self.zero_counts = zero_counts
+        self.rad_per_count = direction * TAU / counts_per_rev
+        """Angle of one count, rad (signed with the direction)."""
+        self._counts_per_rad = 1.0 / self.rad_per_count
+
+    def to_rad(self, counts: int) -> float:
+        """Angle, rad, of an encoder reading in counts."""
+        return (counts - self.zero_counts) * self.rad_per_count
+
+    def to_counts(self, angle_rad: Union[float, int]) -> int:
+        """Encoder reading, counts, of an angle in rad: the nearest count (quantisation).
+
+        Used by the virtual plant to produce what a real encoder would report.
+        """
+        return round(angle_rad * self._counts_per_rad) + self.zero_counts
+
+    @property
+    def resolution_rad(self) -> float:
+        """Size of one count, rad (positive)."""
+        return abs(self.rad_per_count)
+
+    def __repr__(self) -> str:
+        return (f'Encoder(counts_per_rev={self.counts_per_rev}, direction={self.direction}, '
+                f'zero_counts={self.zero_counts})')
