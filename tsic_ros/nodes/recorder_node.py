@@ -30,6 +30,7 @@ import rclpy
 from rcl_interfaces.msg import (
     FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType)
 from rclpy.callback_groups import CallbackGroup
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.guard_condition import GuardCondition
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
@@ -58,6 +59,8 @@ KNOWN_TYPES = {
 }
 DISCOVERY_PERIOD_S = 0.5
 WAIT_TIMEOUT_NS = 200_000_000  # the recording thread wakes at least this often (ns)
+# Below this a file holds little more than its header, schemas and summary.
+MIN_SPLIT_SIZE = 64 * 1024
 _MAX_INT = 2 ** 62
 _STAMP_LE = struct.Struct('<iI')
 _STAMP_BE = struct.Struct('>iI')
@@ -148,6 +151,12 @@ class RecorderNode(Node):
     # --- parameters ------------------------------------------------------------------------
 
     def _declare_parameters(self):
+        try:
+            self._declare_all()
+        except ParameterException as err:  # out of range, wrong type: say which, in a line
+            raise ConfigError(' '.join(str(err).split())) from None
+
+    def _declare_all(self):
         string, integer, double = (ParameterType.PARAMETER_STRING,
                                    ParameterType.PARAMETER_INTEGER,
                                    ParameterType.PARAMETER_DOUBLE)
@@ -162,7 +171,8 @@ class RecorderNode(Node):
         self.declare_parameter('bag', '', _descriptor(
             'Bag directory to create (overrides output_dir; must not exist).', string))
         self.declare_parameter('max_bag_size_bytes', 0, _descriptor(
-            'Split into a new .mcap file before this size in bytes (0 = off).', integer,
+            f'Split into a new .mcap file before this size in bytes (0 = off, else at '
+            f'least {MIN_SPLIT_SIZE}).', integer,
             integer=(0, _MAX_INT)))
         self.declare_parameter('max_bag_duration_s', 0.0, _descriptor(
             'Split into a new .mcap file after this many seconds of messages (0 = off).',
@@ -198,6 +208,10 @@ class RecorderNode(Node):
                 topics.append(resolved)
         if not topics:
             raise ConfigError('parameter topics: no topic to record')
+        max_size = int(get('max_bag_size_bytes').value)
+        if 0 < max_size < MIN_SPLIT_SIZE:
+            raise ConfigError(f'parameter max_bag_size_bytes: {max_size} is below '
+                              f'{MIN_SPLIT_SIZE} (0 = no split)')
         bag = get('bag').value
         if bag:
             bag_path = bag
@@ -212,7 +226,7 @@ class RecorderNode(Node):
             'topics': topics,
             'bag_path': bag_path,
             'compression': compression,
-            'max_bag_size_bytes': int(get('max_bag_size_bytes').value),
+            'max_bag_size_bytes': max_size,
             'max_bag_duration_s': float(get('max_bag_duration_s').value),
             'chunk_size_bytes': int(get('chunk_size_bytes').value),
             'chunk_max_duration_s': float(get('chunk_max_duration_s').value),
@@ -244,7 +258,8 @@ class RecorderNode(Node):
         msg_type = _message_class(type_name)
         sub = self.create_subscription(msg_type, topic, _never_called, self._qos_for(topic),
                                        callback_group=self._group, raw=True)
-        recording = _Recording(topic, type_name, sub, starts_with_header(type_name))
+        # The name as remapped (--ros-args -r) is the one the data is on, and is recorded.
+        recording = _Recording(sub.topic_name, type_name, sub, starts_with_header(type_name))
         with self._lock:
             self._recordings.append(recording)
         self._wake.trigger()
@@ -289,8 +304,12 @@ class RecorderNode(Node):
                     if not rclpy.ok(context=self.context):
                         break
                     raise
-                for rec in recordings:
-                    self._take_all(rec)
+                ready = wait_set.get_ready_entities('subscription')
+                if ready:
+                    ready = set(ready)
+                    for rec in recordings:
+                        if rec.sub.handle.pointer in ready:
+                            self._take_all(rec)
                 self._writer.poll()
         except Exception as err:  # disk full, ...: stop the node rather than record nothing
             self._error = err
@@ -313,14 +332,17 @@ class RecorderNode(Node):
                 data, info = got
                 if not rec.added:
                     self._add_topic(rec)
-                log_time = clock_ns if clock_ns is not None else (
-                    info.get('received_timestamp') or time.time_ns())
-                publish_time = log_time
+                received = info.get('received_timestamp') or time.time_ns()
+                stamp = 0
                 if rec.has_header and len(data) >= 12:
                     sec, nsec = (_STAMP_LE if data[1] else _STAMP_BE).unpack_from(data, 4)
-                    if sec > 0 or nsec:
-                        publish_time = sec * 1_000_000_000 + nsec
-                write(topic, data, log_time, publish_time,
+                    if sec >= 0:
+                        stamp = sec * 1_000_000_000 + nsec
+                if clock_ns is None:
+                    log_time = received
+                else:  # simulated time (the stamp stands in until the first /clock)
+                    log_time = clock_ns or stamp or received
+                write(topic, data, log_time, stamp or log_time,
                       (info.get('publication_sequence_number') or 0) & 0xFFFFFFFF)
                 taken += 1
 
@@ -364,7 +386,14 @@ class RecorderNode(Node):
             # Messages received before the stop but not taken yet belong to the recording.
             for rec in recordings:
                 self._take_all(rec)
-        self._writer.close()
+        try:
+            self._writer.close()
+        except Exception as err:
+            if self._error is None:
+                raise
+            # The recording already failed (and said so): the bag stays as a crash leaves it.
+            print(f'[ERROR] [{NODE_NAME}]: cannot close {self.bag_path}: {err}', file=sys.stderr)
+            return
         seconds = time.monotonic() - self._started
         counts = self._writer.topic_counts
         text = (f'wrote {self._writer.message_count} messages in {seconds:.1f} s to '
