@@ -20,7 +20,7 @@ from tsic_ros.plant.params import PlantParams, Scenario
 @pytest.fixture
 def rig():
     rig = Rig()
-    wait_for(lambda: rig.loop is not None and rig.cycles() > 20, 30, 'the loop to start')
+    rig.wait_running()
     yield rig
     rig.close()
 

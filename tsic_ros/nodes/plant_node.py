@@ -41,6 +41,8 @@ class PlantNode(Node):
             "controller's loop.rate_hz", 1.0, 20000.0, read_only=True))
         self.declare_parameter('publish_every', 1, ros_params.descriptor(
             'publish_every', 1, 'publish ground truth every N periods', 1, 100000))
+        self.declare_parameter('publish_clock', True, ros_params.descriptor(
+            'publish_clock', True, 'publish the simulated time on /clock every period'))
         self._names = {
             'plant': ros_params.declare_dataclass(self, 'plant', PlantParams()),
             'scenario': ros_params.declare_dataclass(self, 'scenario', Scenario()),
@@ -58,6 +60,7 @@ class PlantNode(Node):
         self._pub_truth = self.create_publisher(JointState, '/tsic/plant/ground_truth', qos)
         self._pub_clock = self.create_publisher(Clock, '/clock', qos)
         self._publish_every = self.get_parameter('publish_every').value
+        self._publish_clock = self.get_parameter('publish_clock').value
         self.add_on_set_parameters_callback(self._validate)
         self.add_post_set_parameters_callback(self._apply)
         self._stop = threading.Event()
@@ -86,6 +89,7 @@ class PlantNode(Node):
         self.actuator.scenario = self._section('scenario')
         self.drive.config = self._section('drive')
         self._publish_every = self.get_parameter('publish_every').value
+        self._publish_clock = self.get_parameter('publish_clock').value
 
     def _serve(self):
         try:
@@ -97,7 +101,8 @@ class PlantNode(Node):
 
     def _on_period(self, act):
         stamp = messages.time_msg(act.t_s)
-        self._pub_clock.publish(Clock(clock=stamp))
+        if self._publish_clock:
+            self._pub_clock.publish(Clock(clock=stamp))
         if self.drive.periods % self._publish_every == 0:
             self._pub_truth.publish(messages.labelled(
                 stamp, messages.GROUND_TRUTH_LABELS,

@@ -1,0 +1,137 @@
+"""`tsic-demo`: the main job on any machine, in under two minutes.
+
+Plant and controller close the loop over CAN (python-can's in-process `virtual` bus by
+default, `--interface socketcan --channel vcan0` for a real bus), a recorder process
+writes each run to a rosbag2 MCAP bag under `runs/`, and the analysis reads them back:
+
+1. tracking: a quintic trajectory 0 → 1 rad in 2 s, published on the controller's topic;
+2. contact without the ATE compensation: the link driven at 2 rad/s into a wall;
+3. the same contact with it; then `tsic-analyze compare` of the two contact bags.
+"""
+
+import argparse
+import datetime
+import os
+import signal
+import subprocess
+import sys
+import time
+
+from tsic_ros.exceptions import TsicError
+
+WALL_RAD = 1.6
+SPEED_RAD_S = 2.0
+
+
+def _progress(label, duration_s, start_s):
+    state = {'last': -1.0}
+
+    def show(t_s):
+        done = t_s - start_s
+        if done - state['last'] >= 0.25 or done >= duration_s:
+            state['last'] = done
+            print(f'\r  {label}: {min(done, duration_s):4.2f} / {duration_s:.2f} s simulated',
+                  end='', flush=True)
+    return show
+
+
+def _start_recorder(bag):
+    cmd = [os.path.join(os.path.dirname(sys.executable), 'tsic-recorder'), '--ros-args',
+           '-p', f'bag:={bag}', '-p', 'use_sim_time:=true', '--log-level', 'warn']
+    return subprocess.Popen(cmd)
+
+
+def _stop_recorder(proc):
+    proc.send_signal(signal.SIGINT)
+    try:
+        return proc.wait(60)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        return proc.wait()
+
+
+def record_run(bag, label, args, phases, controller=None, plant=None):
+    """One rig and one recorder; `phases` is [(points or None, sim duration s), ...]."""
+    from tsic_ros.nodes.inprocess import InProcessRig, wait_for
+
+    recorder = _start_recorder(bag)
+    try:
+        with InProcessRig(args.interface, args.channel, controller, plant) as rig:
+            rig.wait_running()
+            pub = rig.controller._pub_state
+            wait_for(lambda: pub.get_subscription_count() > 0 or recorder.poll() is not None,
+                     60, 'the recorder to subscribe')
+            if recorder.poll() is not None:
+                raise TsicError(f'the recorder exited with {recorder.returncode}')
+            total = sum(d for _, d in phases)
+            show = _progress(label, total, rig.sim_time_s())
+            for points, duration in phases:
+                if points:
+                    rig.follow(points)
+                rig.run_for(duration, progress=show)
+            print()
+            if rig.loop.faulted:
+                raise TsicError(f'the control loop faulted: {rig.loop.fault_reason}')
+            # Let the recorder take what is still in flight before it stops.
+            time.sleep(0.5)
+    finally:
+        code = _stop_recorder(recorder)
+    if code != 0:
+        raise TsicError(f'the recorder exited with {code}')
+    return bag
+
+
+def run(args):
+    from tsic_ros.analysis import analyze_cli
+
+    stamp = datetime.datetime.now().strftime('%Y_%m_%d-%H_%M_%S')
+    out = os.path.join(args.out, f'demo_{stamp}')
+    os.makedirs(out, exist_ok=True)
+    print(f'tsic-demo: CAN {args.interface}:{args.channel or "(private)"}, bags in {out}')
+    ramp = 0.5
+    approach = [(ramp, 1.0 + 0.5 * SPEED_RAD_S * ramp, SPEED_RAD_S)]
+    wall = {'scenario.wall': True, 'scenario.wall_angle_rad': WALL_RAD}
+    tracking = record_run(os.path.join(out, 'tracking'), 'tracking', args,
+                          [([(2.0, 1.0)], 2.5)])
+    contact_runs = {}
+    for name, ate in (('contact_without_ate', False), ('contact_with_ate', True)):
+        contact_runs[name] = record_run(
+            os.path.join(out, name), name, args,
+            [([(1.0, 1.0)], 1.5), (approach, 0.8)],
+            controller={'control.ate_compensation': ate, 'control.ate_in_impedance': ate},
+            plant=wall)
+    plots = os.path.join(out, 'plots')
+    status = 0
+    for title, argv in (
+            ('tracking', [tracking, '--plot', os.path.join(plots, 'tracking')]),
+            ('contact with ATE compensation',
+             [contact_runs['contact_with_ate'], '--plot', os.path.join(plots, 'contact')]),
+            ('contact: without vs with ATE compensation',
+             ['compare', contact_runs['contact_without_ate'], contact_runs['contact_with_ate'],
+              '--plot', os.path.join(plots, 'compare')])):
+        print(f'\n== {title}')
+        sys.stdout.flush()
+        status = status or analyze_cli.main(argv)
+    return status
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(prog='tsic-demo', description=__doc__.split('\n')[0])
+    parser.add_argument('--interface', default='virtual', help='python-can interface')
+    parser.add_argument('--channel', default=None,
+                        help='CAN channel (default: a private virtual channel)')
+    parser.add_argument('--out', default='runs', help='folder for the bags and plots')
+    args = parser.parse_args(argv)
+    if args.interface != 'virtual' and not args.channel:
+        parser.error('--channel is needed with a real interface (e.g. vcan0)')
+    try:
+        return run(args)
+    except (TsicError, TimeoutError) as exc:
+        print(f'\ntsic-demo: error: {exc}', file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == '__main__':
+    sys.exit(main())

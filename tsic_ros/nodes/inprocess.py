@@ -1,0 +1,124 @@
+"""Plant and controller nodes in one process on one CAN bus, spun by one executor.
+
+python-can's `virtual` bus lives inside one process, so this is how the loop closes over
+it: the demo and the in-process tests use it. Any other interface works too.
+"""
+
+import os
+import threading
+import time
+
+import rclpy
+from rclpy.executors import MultiThreadedExecutor
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import JointState
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from tsic_ros.nodes.controller_node import ControllerNode
+from tsic_ros.nodes.plant_node import PlantNode
+
+
+def wait_for(condition, timeout_s, what):
+    """Poll `condition` until true; raise TimeoutError naming `what` after `timeout_s`."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            raise TimeoutError(f'timed out after {timeout_s} s waiting for {what}')
+        time.sleep(0.01)
+
+
+def trajectory_msg(joint, points):
+    """JointTrajectory through (t_s, position_rad[, velocity_rad_s]) points."""
+    msg = JointTrajectory()
+    msg.joint_names = [joint]
+    for point in points:
+        t, p = point[0], point[1]
+        v = point[2] if len(point) > 2 else 0.0
+        sec = int(t)
+        out = JointTrajectoryPoint(positions=[p], velocities=[v])
+        out.time_from_start.sec = sec
+        out.time_from_start.nanosec = int(round((t - sec) * 1e9))
+        msg.points.append(out)
+    return msg
+
+
+def _params(mapping):
+    return [Parameter(name, value=value) for name, value in mapping.items()]
+
+
+class InProcessRig:
+    """Both nodes in free-running lockstep, with the simulated clock on /clock.
+
+    :param interface: python-can interface of the bus both nodes open
+    :param channel: its channel (a fresh name per rig on `virtual` isolates rigs)
+    :param controller: {parameter: value} overrides for the controller
+    :param plant: {parameter: value} overrides for the plant
+    """
+
+    def __init__(self, interface='virtual', channel=None, controller=None, plant=None):
+        self.channel = channel or f'tsic{os.getpid()}_{time.monotonic_ns()}'
+        can = {'can.interface': interface, 'can.channel': self.channel}
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.plant = PlantNode(context=self.context,
+                               parameter_overrides=_params({**can, **(plant or {})}))
+        self.controller = ControllerNode(context=self.context, parameter_overrides=_params({
+            **can, 'loop.mode': 'free_run', 'autostart': True, 'use_sim_time': True,
+            **(controller or {})}))
+        self.probe = rclpy.create_node('rig_probe', context=self.context)
+        self.traj_pub = self.probe.create_publisher(
+            JointTrajectory, '/controller/joint_trajectory', 10)
+        self.setpoint_pub = self.probe.create_publisher(JointState, '/controller/setpoint', 10)
+        self.executor = MultiThreadedExecutor(num_threads=2, context=self.context)
+        for node in (self.plant, self.controller, self.probe):
+            self.executor.add_node(node)
+        self._spin = threading.Thread(target=self.executor.spin, daemon=True)
+        self._spin.start()
+        self._closed = False
+
+    @property
+    def loop(self):
+        return self.controller._loop
+
+    def cycles(self):
+        return self.loop.stats.cycles if self.loop is not None else 0
+
+    def sim_time_s(self):
+        """The plant's simulated time, s."""
+        return self.plant.actuator.t_s
+
+    def wait_running(self, timeout_s=30.0):
+        wait_for(lambda: self.loop is not None and self.cycles() > 20, timeout_s,
+                 'the control loop to start')
+
+    def run_for(self, duration_s, timeout_s=300.0, progress=None):
+        """Let `duration_s` of simulated time pass (stops early on a loop fault)."""
+        end = self.sim_time_s() + duration_s
+
+        def done():
+            if progress is not None:
+                progress(self.sim_time_s())
+            return self.sim_time_s() >= end or self.loop.faulted
+
+        wait_for(done, timeout_s, f'{duration_s} s of simulated time')
+
+    def follow(self, points, joint='tsic_joint'):
+        self.traj_pub.publish(trajectory_msg(joint, points))
+
+    def close(self):
+        if self._closed:
+            return
+        self._closed = True
+        self.controller.trigger_deactivate()
+        self.controller.trigger_cleanup()  # closes the controller's bus
+        self.executor.shutdown()
+        self.plant.close()
+        for node in (self.controller, self.plant, self.probe):
+            node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
