@@ -238,6 +238,14 @@ class ControllerNode(Node):
 
     def _publish_sample(self, s):
         """Runs in the loop thread: one cycle's messages."""
+        try:
+            self._publish_messages(s)
+        except Exception:  # noqa: BLE001 - rclpy raises its RCLError, not public
+            if self.context.ok():
+                raise
+            # SIGINT shut the context down under the loop: stopping, not a fault.
+
+    def _publish_messages(self, s):
         stamp = messages.time_msg(s.t_s)
         st = s.state
         joint = self._joint

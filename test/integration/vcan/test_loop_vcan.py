@@ -56,13 +56,15 @@ class LoopRun:
         plant = {**can, 'publish_clock': False, 'publish_every': 1000,
                  'scenario.wall_angle_rad': WALL_RAD}
         controller = {**can, 'loop.mode': 'free_run'}
-        self.procs = [
-            subprocess.Popen([os.path.join(BIN, 'tsic-plant'), '--ros-args']
-                             + ros_args(plant), env=env, cwd=ROOT),
-            subprocess.Popen([os.path.join(BIN, 'tsic-controller'), '--ros-args',
-                              '--params-file', os.path.join(ROOT, 'config', 'controller.yaml')]
-                             + ros_args(controller), env=env, cwd=ROOT),
-        ]
+        self.env = env
+        self._controller_cmd = ([os.path.join(BIN, 'tsic-controller'), '--ros-args',
+                                 '--params-file',
+                                 os.path.join(ROOT, 'config', 'controller.yaml')]
+                                + ros_args(controller))
+        # The plant first: a controller that finds no drive faults after
+        # loop.max_missed_cycles, and starting a process in the guest takes many seconds.
+        self.procs = [subprocess.Popen([os.path.join(BIN, 'tsic-plant'), '--ros-args']
+                                       + ros_args(plant), env=env, cwd=ROOT)]
         os.environ['ROS_DOMAIN_ID'] = str(domain_id)
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
@@ -81,9 +83,20 @@ class LoopRun:
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
 
+    def start_controller(self):
+        client = self.params['plant']
+        self.spin_until(client.services_are_ready, 'the plant to come up')
+        self.procs.append(subprocess.Popen(self._controller_cmd, env=self.env, cwd=ROOT))
+
     def spin_until(self, condition, what):
         deadline = time.monotonic() + TIMEOUT_S
+        report = time.monotonic() + 30.0
         while not condition():
+            if time.monotonic() > report:
+                # The guest is slow: say where the run is, so a long wait is visibly alive.
+                print(f'  ... waiting for {what}: loop time {self.now():.3f} s, '
+                      f'{len(self.states)} states', flush=True)
+                report += 30.0
             for proc in self.procs:
                 assert proc.poll() is None, f'{proc.args[0]} exited with {proc.returncode}'
             assert time.monotonic() < deadline, f'timed out waiting for {what}'
@@ -150,6 +163,7 @@ def offline_rmse():
 def loop():
     run = LoopRun(100 + os.getpid() % 100)
     try:
+        run.start_controller()
         run.spin_until(lambda: len(run.states) > 5, 'the controller to run')
         print(f'\nloop over interface=socketcan channel={CHANNEL}', flush=True)
         yield run
@@ -174,16 +188,33 @@ def test_trajectory_tracked_over_socketcan(loop):
 
 
 def hit_the_wall(loop, ate):
-    """From rest at 1 rad, ramp to 2 rad/s and go on into the wall; return the peak."""
+    """From rest at 1 rad, ramp to 2 rad/s and go on into the wall; return the peak.
+
+    The probe receives the two topics with a lag of its own, in no fixed order, so the
+    peak is taken over the sensor's stamps, once both streams have passed the window.
+    """
     loop.set('controller', control__ate_compensation=ate, control__ate_in_impedance=ate)
-    start = len(loop.sensor)
     ramp = 0.5
+    first = len(loop.states)
     loop.traj_pub.publish(trajectory([(ramp, 1.0 + 0.5 * SPEED_RAD_S * ramp, SPEED_RAD_S)]))
-    loop.run_for(1.0, 'the contact')
-    peak = max(abs(torque) for _, torque in loop.sensor[start:])
+    picked = {}
+
+    def started():
+        for s in loop.states[picked.get('scan', first):]:
+            if s['theta_cmd_rad'] > 1.0 + 1e-6:
+                picked['t'] = s['t']
+                return True
+        picked['scan'] = len(loop.states)
+        return False
+
+    loop.spin_until(started, 'the approach to start')
+    t0, t1 = picked['t'], picked['t'] + 1.0
+    loop.spin_until(lambda: loop.now() > t1 and loop.sensor and loop.sensor[-1][0] > t1,
+                    'the contact')
+    peak = max(abs(torque) for t, torque in loop.sensor if t0 <= t <= t1)
     # Back off and settle so the next approach starts from the same state.
-    loop.traj_pub.publish(trajectory([(1.0, 1.0, 0.0)]))
-    loop.run_for(2.5, 'the joint to come back')
+    loop.traj_pub.publish(trajectory([(0.7, 1.0, 0.0)]))
+    loop.run_for(1.5, 'the joint to come back')
     return peak
 
 
