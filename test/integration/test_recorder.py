@@ -27,7 +27,8 @@ from tsic_ros.analysis.bag_reader import BagReader
 BIN = Path(sys.executable).parent
 RECORDER = BIN / 'tsic-recorder'
 ANALYZE = BIN / 'tsic-analyze'
-DURATION_S = float(os.environ.get('TSIC_RECORDER_TEST_S', '5'))
+# The soak: 1 kHz on four topics for 60 s, nothing lost.
+DURATION_S = float(os.environ.get('TSIC_RECORDER_TEST_S', '60'))
 RATE_HZ = 1000.0
 DOMAIN_ID = os.getpid() % 101 + 1  # 1..101
 CS_LABELS = ('theta_cmd_rad', 'omega_cmd_rad_s', 'theta_l_rad', 'theta_m_rad', 'Kf',
@@ -189,7 +190,7 @@ def test_killed_recorder_leaves_an_analysable_bag(ros, tmp_path):
     proc = _start_recorder(bag, 'chunk_size_bytes:=32768', 'chunk_max_duration_s:=0.0')
     try:
         _wait_matched(proc, pubs)
-        cycles = _publish(pubs, max(1.0, DURATION_S / 2))
+        cycles = _publish(pubs, min(5.0, DURATION_S))
 
         def flushed():
             text = (bag / 'metadata.yaml').read_text()

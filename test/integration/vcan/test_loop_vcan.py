@@ -212,13 +212,18 @@ def hit_the_wall(loop, ate):
     loop.spin_until(lambda: loop.now() > t1 and loop.sensor and loop.sensor[-1][0] > t1,
                     'the contact')
     peak = max(abs(torque) for t, torque in loop.sensor if t0 <= t <= t1)
-    # Back off and settle so the next approach starts from the same state.
-    loop.traj_pub.publish(trajectory([(0.7, 1.0, 0.0)]))
-    loop.run_for(1.5, 'the joint to come back')
+    # Come back past 1 rad and up to it again: the next approach must start from the same
+    # history as this one (the gear resting on its forward flank), or the peaks differ by
+    # more than the compensation's effect (offline: 3.6 % instead of 9 %).
+    loop.traj_pub.publish(trajectory([(0.7, 0.8, 0.0), (1.7, 1.0, 0.0)]))
+    loop.run_for(2.5, 'the joint to come back')
     return peak
 
 
 def test_contact_force_reduced_by_ate_over_socketcan(loop):
+    # Start at rest at 1 rad, come there forward (a no-op after the tracking test).
+    loop.traj_pub.publish(trajectory([(1.0, 1.0, 0.0)]))
+    loop.run_for(1.2, 'the joint to reach 1 rad')
     loop.set('plant', scenario__wall=True)
     without = hit_the_wall(loop, False)
     with_ate = hit_the_wall(loop, True)
