@@ -1,0 +1,132 @@
+"""tsic-bench runs and reports well-formed figures (a benchmark: no timing assertions).
+
+The whole benchmark runs once at test scale (`--scale test`: every section in a few
+seconds, rclpy, the recorder and the analysis as subprocesses included); the checks are on
+the JSON's shape and that every figure is a positive, finite number.
+"""
+
+import json
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tsic_ros.analysis import bench
+
+EXE = Path(sys.executable).with_name('tsic-bench')
+SPREAD_FIGURES = ('calibration_ns', 'step_us', 'plant_step_us', 'sim_rtf', 'lockstep_hz')
+LATENESS_KEYS = ('p50_us', 'p99_us', 'p999_us', 'missed', 'cycles')
+TARGET_KEYS = ('step_us', 'sim_rtf', 'lockstep_hz', 'timer_1000_p99', 'timer_1000_missed',
+               'timer_2000_p99', 'timer_2000_missed', 'recorder_msgs_per_s',
+               'analyze_msgs_per_s', 'analyze_peak_rss_mb')
+
+
+def _positive(value):
+    return isinstance(value, (int, float)) and not isinstance(value, bool) \
+        and math.isfinite(value) and value > 0
+
+
+def _non_negative(value):
+    return isinstance(value, (int, float)) and math.isfinite(value) and value >= 0
+
+
+@pytest.fixture(scope='module')
+def report(tmp_path_factory):
+    env = dict(os.environ, TSIC_BENCH_SCALE='test')
+    work = tmp_path_factory.mktemp('bench')
+    command = [str(EXE)] if EXE.exists() else [sys.executable, '-m', 'tsic_ros.analysis.bench']
+    proc = subprocess.run(command + ['--json', '--workdir', str(work)], env=env,
+                          capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return json.loads(proc.stdout)
+
+
+def test_no_section_failed(report):
+    assert report['errors'] == {}
+    assert report['scale'] == 'test'
+
+
+@pytest.mark.parametrize('key', SPREAD_FIGURES)
+def test_spread_figures(report, key):
+    figure = report[key]
+    assert set(figure) == {'median', 'p99'}
+    assert _positive(figure['median']) and _positive(figure['p99'])
+
+
+def test_timer_shape(report):
+    timer = report['timer']
+    assert set(timer) == {'1000', '2000'}
+    for rate in timer.values():
+        assert set(rate) == set(LATENESS_KEYS) | {'floor'}
+        assert set(rate['floor']) == set(LATENESS_KEYS)
+        for figures in (rate, rate['floor']):
+            for key in ('p50_us', 'p99_us', 'p999_us'):
+                assert _non_negative(figures[key])
+            assert figures['p50_us'] <= figures['p99_us'] <= figures['p999_us']
+            assert isinstance(figures['cycles'], int) and figures['cycles'] > 0
+            assert isinstance(figures['missed'], int) and 0 <= figures['missed'] \
+                <= figures['cycles']
+    for rate in ('1000', '2000'):
+        info = report['details']['timer'][rate]
+        assert info['messages_published'] > 0
+        assert info['controller_fault'] is False
+
+
+def test_io_figures(report):
+    assert _positive(report['recorder_msgs_per_s'])
+    assert _positive(report['analyze_msgs_per_s'])
+    assert _positive(report['analyze_peak_rss_mb'])
+    stages = report['details']['recorder']['stages']
+    assert stages and all(s['published'] > 0 for s in stages)
+    analysis = report['details']['analyze']
+    assert analysis['messages_read'] == analysis['bag_messages'] > 0
+
+
+def test_targets_and_profiles(report):
+    targets = report['targets']
+    assert set(targets) == set(TARGET_KEYS)
+    for entry in targets.values():
+        assert isinstance(entry['target'], str)
+        assert entry['pass'] in (True, False)
+        assert _non_negative(entry['value'])
+    for name in ('controller_step', 'plant_step', 'lockstep_cycle', 'timer_cycle_1000hz'):
+        profile = report['profiles'][name]
+        assert profile['top'] and all(_non_negative(r['tottime_pct']) for r in profile['top'])
+    # The controller's inputs are a real closed-loop run, replayed exactly.
+    assert report['details']['inputs']['replay_reproduces_torques'] is True
+
+
+def test_table_in_process(capsys):
+    domain = os.environ.get('ROS_DOMAIN_ID')
+    assert bench.main(['--scale', 'test', '--only', 'calibration,step']) == 0
+    out = capsys.readouterr().out
+    assert 'controller step' in out and 'median <= 5 us' in out
+    assert 'timer lateness' in out  # not measured, still listed
+    assert os.environ.get('ROS_DOMAIN_ID') == domain  # the caller's environment is kept
+
+
+def test_bad_arguments(capsys):
+    assert bench.main(['--only', 'nonsense']) == 2
+    assert bench.main(['--timer-duration', '0']) == 2
+    err = capsys.readouterr().err
+    assert err.count('tsic-bench:') == 2
+
+
+def test_targets_logic():
+    fig = {'p50_us': 1.0, 'p99_us': 100.0, 'p999_us': 200.0, 'missed': 10, 'cycles': 1000}
+    result = {'step_us': {'median': 4.0, 'p99': 9.0}, 'sim_rtf': {'median': 10.0, 'p99': 5.0},
+              'lockstep_hz': None, 'recorder_msgs_per_s': 25000.0,
+              'analyze_msgs_per_s': 1000.0, 'analyze_peak_rss_mb': 100.0,
+              'timer': {'1000': dict(fig, floor=dict(fig, p99_us=60.0, missed=9)),
+                        '2000': dict(fig, floor=dict(fig, p99_us=40.0, missed=0))}}
+    t = bench.targets(result)
+    assert t['step_us']['pass'] is True and t['sim_rtf']['pass'] is False
+    assert t['lockstep_hz']['pass'] is None
+    assert t['timer_1000_p99']['pass'] is True and t['timer_1000_missed']['pass'] is True
+    assert t['timer_2000_p99']['pass'] is False and t['timer_2000_missed']['pass'] is False
+    assert t['recorder_msgs_per_s']['pass'] is True
+    assert t['analyze_msgs_per_s']['pass'] is False
+    assert t['analyze_peak_rss_mb']['pass'] is True

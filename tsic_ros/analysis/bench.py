@@ -1,0 +1,463 @@
+"""`tsic-bench`: how fast the package runs here — a benchmark, not a timed test.
+
+    tsic-bench [--json] [--quick] [--only SECTIONS] [--timer-duration S]
+               [--analyze-duration S] [--workdir DIR] [--no-realtime]
+
+It measures and reports; it never fails because a figure misses its target (exit 0; 1 only
+when a section could not run, 2 for bad arguments). Each figure is measured after a warm-up
+in repeated blocks and given as {"median", "p99"}: for a cost the 99th percentile, for a
+rate the rate of the 1 % slowest blocks (the worse tail either way). A short table is
+printed by default, `--json` prints one JSON object on stdout (progress goes to stderr).
+
+Figures (JSON keys): calibration_ns (pure-Python float loop, measured at the start and at
+the end of this run, to compare machines), step_us (JointController with every feature
+on, fed a recorded closed-loop run), plant_step_us (Actuator.step, one period with its
+sub-steps), sim_rtf (simulate at Ts = 100 µs), lockstep_hz (controller + virtual drive
+over python-can's virtual bus, one thread), timer (1 and 2 kHz timer-mode lateness next to
+a bare loop's, blocks alternating A B A B), recorder_msgs_per_s (highest no-drop rate of
+tsic-recorder), analyze_msgs_per_s / analyze_peak_rss_mb (tsic-analyze on a generated
+one-hour 1 kHz bag; 60 s with --quick). `targets` says which figure meets its reference
+target, `profiles` where the controller, plant and loop time goes (cProfile), `details`
+how each figure was obtained. The machines are shared VMs with hypervisor stalls (SPEC §9):
+trust medians, compare timer figures only with their floor, and read `host.steal_pct`.
+
+`TSIC_BENCH_SCALE=test` (or the hidden `--scale test`) runs every piece in a few seconds,
+for the test suite.
+"""
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import platform
+import shutil
+import sys
+import tempfile
+import time
+import traceback
+
+PROG = 'tsic-bench'
+SECTIONS = ('calibration', 'step', 'plant', 'sim', 'lockstep', 'profile', 'timer', 'recorder',
+            'analyze')
+
+
+@dataclasses.dataclass(frozen=True)
+class Scale:
+    """How long each section runs."""
+
+    name: str
+    calibration_reps: int
+    calibration_iters: int
+    inputs_s: float          # closed-loop run recorded as the controller's / plant's inputs
+    step_passes: int
+    plant_passes: int
+    sim_runs: int
+    sim_s: float
+    lockstep_cycles: int
+    profile_steps: int
+    timer_s: float           # per rate, for the real loop and for the floor each
+    timer_block_s: float
+    timer_warmup_s: float
+    timer_profile_cycles: int
+    recorder_rates: tuple    # msgs/s per stage; 0 = as fast as the publisher can
+    recorder_stage_s: float
+    recorder_pause_s: float
+    analyze_s: float         # simulated duration of the generated bag
+
+
+SCALES = {
+    'full': Scale('full', 21, 200_000, 2.0, 10, 3, 15, 1.0, 20_000, 20_000, 30.0, 1.0, 1.0,
+                  1000, (4000, 10000, 20000, 30000, 40000, 60000, 0), 5.0, 2.0, 3600.0),
+    'quick': Scale('quick', 11, 200_000, 2.0, 3, 1, 5, 0.5, 5_000, 10_000, 5.0, 1.0, 0.5,
+                   300, (4000, 10000, 20000, 40000, 0), 2.0, 1.0, 60.0),
+    'test': Scale('test', 3, 20_000, 0.2, 1, 1, 2, 0.05, 400, 500, 0.2, 0.1, 0.05,
+                  20, (2000, 0), 0.3, 0.3, 1.0),
+}
+TIMER_RATES = (1000, 2000)
+TARGETS = {
+    'step_us': 5.0, 'sim_rtf': 50.0, 'lockstep_hz': 5000.0, 'timer_p99_margin_us': 50.0,
+    'timer_missed_margin': 0.001, 'recorder_msgs_per_s': 20000.0,
+    'analyze_msgs_per_s': 200000.0, 'analyze_peak_rss_mb': 500.0,
+}
+
+
+class _UsageError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        raise _UsageError(message)
+
+
+def _parser():
+    p = _Parser(prog=PROG, description='Measure and report the package\'s performance.')
+    p.add_argument('--json', action='store_true', help='print one JSON object on stdout')
+    p.add_argument('--quick', action='store_true',
+                   help='shorter runs (timer 5 s per rate, 60 s analysis bag)')
+    p.add_argument('--scale', choices=sorted(SCALES), help=argparse.SUPPRESS)
+    p.add_argument('--only', metavar='SECTIONS',
+                   help=f'comma-separated subset of: {",".join(SECTIONS)}')
+    p.add_argument('--timer-duration', type=float, metavar='S',
+                   help='seconds of the real loop (and as many of the floor) per rate '
+                        '(default 30, --quick 5)')
+    p.add_argument('--analyze-duration', type=float, metavar='S',
+                   help='simulated seconds of the generated analysis bag (default 3600, '
+                        '--quick 60)')
+    p.add_argument('--workdir', metavar='DIR',
+                   help='keep bags and logs here (the analysis bag is reused next time); '
+                        'default: a temporary directory, removed')
+    p.add_argument('--no-realtime', action='store_true',
+                   help='do not apply SCHED_FIFO / mlockall to the timer thread')
+    return p
+
+
+# -- helpers ------------------------------------------------------------------------------
+
+def _progress(text):
+    print(f'[{PROG}] {text}', file=sys.stderr, flush=True)
+
+
+def _cpu_times():
+    try:
+        with open('/proc/stat', encoding='ascii') as f:
+            fields = f.readline().split()[1:]
+        return [int(x) for x in fields]
+    except (OSError, ValueError):
+        return None
+
+
+def _steal_pct(before, after):
+    if not before or not after or len(before) < 8:
+        return None
+    delta = [b - a for a, b in zip(before, after)]
+    total = sum(delta[:8])
+    return 100.0 * delta[7] / total if total > 0 else None
+
+
+def _loadavg():
+    try:
+        return list(os.getloadavg())
+    except OSError:
+        return None
+
+
+def _ros_env():
+    """The environment of the ROS subprocesses: a domain of the benchmark's own and
+    discovery on this host only, so that other ROS processes here neither see its traffic
+    nor add to it. This process's own environment is left as it is."""
+    domain = os.environ.get('TSIC_BENCH_DOMAIN_ID') or str(50 + os.getpid() % 50)
+    env = dict(os.environ, ROS_DOMAIN_ID=domain)
+    env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    prefixes = [p for p in env.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p]
+    if sys.prefix not in prefixes and os.path.isdir(
+            os.path.join(sys.prefix, 'share', 'ament_index')):
+        env['AMENT_PREFIX_PATH'] = os.pathsep.join(prefixes + [sys.prefix])
+    return env
+
+
+def _clean(value):
+    """JSON-safe: non-finite floats become None."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {str(k): _clean(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_clean(v) for v in value]
+    return value
+
+
+# -- the run ------------------------------------------------------------------------------
+
+def run(scale, sections=SECTIONS, timer_s=None, analyze_s=None, workdir=None,
+        realtime_on=True):
+    """Run the benchmark; returns the JSON-ready result dict."""
+    from tsic_ros.analysis import bench_core as core
+
+    result = {'scale': scale.name, 'calibration_ns': None, 'step_us': None,
+              'plant_step_us': None, 'sim_rtf': None, 'lockstep_hz': None, 'timer': None,
+              'recorder_msgs_per_s': None, 'analyze_msgs_per_s': None,
+              'analyze_peak_rss_mb': None}
+    details, profiles, errors = {}, {}, {}
+    env = _ros_env()
+    cpu0, t0 = _cpu_times(), time.monotonic()
+    host = {'python': platform.python_version(), 'machine': platform.machine(),
+            'cpus': os.cpu_count(), 'loadavg_start': _loadavg(),
+            'ros_domain_id': env['ROS_DOMAIN_ID']}
+    own_dir = workdir is None
+    workdir = tempfile.mkdtemp(prefix='tsic-bench-') if own_dir else workdir
+    os.makedirs(workdir, exist_ok=True)
+    calibration = []
+    rec = None
+
+    def section(name, body):
+        if name not in sections:
+            return
+        _progress(f'{name} ...')
+        start = time.monotonic()
+        core.collect_garbage()
+        try:
+            body()
+        except Exception as exc:  # noqa: BLE001 - report it, run the other sections
+            errors[name] = f'{exc.__class__.__name__}: {exc}'
+            details.setdefault('tracebacks', {})[name] = traceback.format_exc()
+            _progress(f'{name} failed: {errors[name]}')
+        _progress(f'{name} done in {time.monotonic() - start:.1f} s')
+
+    def recording():
+        nonlocal rec
+        if rec is None:
+            rec = core.Recording(scale.inputs_s)
+            details['inputs'] = {'closed_loop_s': scale.inputs_s, 'steps': len(rec.inputs),
+                                 'peak_contact_nm': rec.peak_contact_nm,
+                                 'saturated_fraction': rec.saturated_fraction,
+                                 'replay_reproduces_torques': rec.replay_matches(),
+                                 'scenario': 'periodic move into a wall at 0.6 rad, gravity'}
+        return rec
+
+    def calibrate():
+        calibration.extend(core.calibration_samples(scale.calibration_reps,
+                                                    scale.calibration_iters))
+        result['calibration_ns'] = core.spread(calibration)
+
+    def step():
+        fig = core.step_figures(recording(), scale.step_passes)
+        result['step_us'] = fig.pop('step_us')
+        details['step'] = fig
+
+    def plant():
+        fig = core.plant_figures(recording(), scale.plant_passes)
+        result['plant_step_us'] = fig.pop('plant_step_us')
+        details['plant'] = fig
+
+    def sim():
+        fig = core.sim_figures(scale.sim_s, scale.sim_runs)
+        result['sim_rtf'] = fig.pop('sim_rtf')
+        details['sim'] = fig
+
+    def lockstep():
+        fig = core.lockstep_figures(scale.lockstep_cycles)
+        result['lockstep_hz'] = fig.pop('lockstep_hz')
+        details['lockstep'] = fig
+
+    def profile():
+        profiles.update(core.profiles(recording(), scale.profile_steps))
+
+    def timer():
+        from tsic_ros.analysis.bench_timer import timer_figures
+        duration = scale.timer_s if timer_s is None else timer_s
+        figures, info = timer_figures(TIMER_RATES, duration, min(scale.timer_block_s, duration),
+                                      scale.timer_warmup_s, realtime_on,
+                                      scale.timer_profile_cycles, int(env['ROS_DOMAIN_ID']))
+        if 'profile_cycle' in info:
+            profiles[f'timer_cycle_{TIMER_RATES[0]}hz'] = info.pop('profile_cycle')
+        result['timer'] = figures
+        details['timer'] = info
+
+    def recorder():
+        from tsic_ros.analysis.bench_io import recorder_figures
+        rate, info = recorder_figures(workdir, scale.recorder_rates, scale.recorder_stage_s,
+                                      scale.recorder_pause_s, env)
+        result['recorder_msgs_per_s'] = rate
+        details['recorder'] = info
+
+    def analyze():
+        from tsic_ros.analysis.bench_io import analyze_figures
+        duration = scale.analyze_s if analyze_s is None else analyze_s
+        rate, rss, info = analyze_figures(workdir, duration, env)
+        result['analyze_msgs_per_s'] = rate
+        result['analyze_peak_rss_mb'] = rss
+        details['analyze'] = info
+
+    try:
+        section('calibration', calibrate)
+        section('step', step)
+        section('plant', plant)
+        section('sim', sim)
+        section('lockstep', lockstep)
+        section('profile', profile)
+        section('timer', timer)
+        section('recorder', recorder)
+        section('analyze', analyze)
+        if 'calibration' in sections and not errors.get('calibration'):
+            section('calibration', calibrate)  # again at the end: the load changes
+            details['calibration'] = {'samples': len(calibration),
+                                      'iterations_per_sample': scale.calibration_iters,
+                                      'measured': 'at the start and at the end of the run'}
+    finally:
+        if own_dir:
+            shutil.rmtree(workdir, ignore_errors=True)
+    if result['calibration_ns'] and result['step_us']:
+        details['step_in_calibration_loops'] = (result['step_us']['median'] * 1000.0
+                                                / result['calibration_ns']['median'])
+    host.update(loadavg_end=_loadavg(), steal_pct=_steal_pct(cpu0, _cpu_times()),
+                wall_s=time.monotonic() - t0)
+    result['targets'] = targets(result)
+    result['profiles'] = profiles
+    result['host'] = host
+    result['details'] = details
+    result['errors'] = errors
+    return _clean(result)
+
+
+def _target(text, value, ok):
+    return {'target': text, 'value': value, 'pass': None if value is None else bool(ok)}
+
+
+def targets(result):
+    """Reference targets, each {'target', 'value', 'pass'} (pass None: not measured)."""
+    t = TARGETS
+    out = {}
+    med = (result.get('step_us') or {}).get('median')
+    out['step_us'] = _target(f'median <= {t["step_us"]:g} us', med,
+                             med is not None and med <= t['step_us'])
+    med = (result.get('sim_rtf') or {}).get('median')
+    out['sim_rtf'] = _target(f'median >= {t["sim_rtf"]:g}', med,
+                             med is not None and med >= t['sim_rtf'])
+    med = (result.get('lockstep_hz') or {}).get('median')
+    out['lockstep_hz'] = _target(f'median >= {t["lockstep_hz"]:g} Hz', med,
+                                 med is not None and med >= t['lockstep_hz'])
+    for rate in TIMER_RATES:
+        fig = (result.get('timer') or {}).get(str(rate))
+        if fig is None:
+            out[f'timer_{rate}_p99'] = _target('p99_us <= floor p99_us + 50', None, False)
+            out[f'timer_{rate}_missed'] = _target('missed <= floor missed + 0.1 % of cycles',
+                                                  None, False)
+            continue
+        floor = fig['floor']
+        limit = floor['p99_us'] + t['timer_p99_margin_us']
+        entry = _target(f'p99_us <= floor p99_us + {t["timer_p99_margin_us"]:g}',
+                        fig['p99_us'], fig['p99_us'] <= limit)
+        entry['limit'] = limit
+        out[f'timer_{rate}_p99'] = entry
+        # Compared as fractions: the two loops do not run exactly as many cycles.
+        frac = fig['missed'] / fig['cycles'] if fig['cycles'] else 0.0
+        floor_frac = floor['missed'] / floor['cycles'] if floor['cycles'] else 0.0
+        limit = floor_frac + t['timer_missed_margin']
+        entry = _target('missed <= floor missed + 0.1 % of cycles (as fractions)', frac,
+                        frac <= limit + 1e-12)
+        entry['limit'] = limit
+        out[f'timer_{rate}_missed'] = entry
+    value = result.get('recorder_msgs_per_s')
+    out['recorder_msgs_per_s'] = _target(f'>= {t["recorder_msgs_per_s"]:g} msgs/s', value,
+                                         value is not None
+                                         and value >= t['recorder_msgs_per_s'])
+    value = result.get('analyze_msgs_per_s')
+    out['analyze_msgs_per_s'] = _target(f'>= {t["analyze_msgs_per_s"]:g} msgs/s', value,
+                                        value is not None
+                                        and value >= t['analyze_msgs_per_s'])
+    value = result.get('analyze_peak_rss_mb')
+    out['analyze_peak_rss_mb'] = _target(f'<= {t["analyze_peak_rss_mb"]:g} MB', value,
+                                         value is not None
+                                         and value <= t['analyze_peak_rss_mb'])
+    return out
+
+
+# -- the table ----------------------------------------------------------------------------
+
+def _num(value, digits=3):
+    if value is None:
+        return '-'
+    if abs(value) >= 10 ** digits:
+        return f'{value:,.0f}'
+    return f'{value:.{digits}g}'
+
+
+def _verdict(entry):
+    return {True: 'PASS', False: 'FAIL', None: '-'}[entry['pass']]
+
+
+def table(result):
+    tg = result['targets']
+    host = result['host']
+    lines = [f'{PROG} ({result["scale"]}): Python {host["python"]}, {host["cpus"]} CPUs, '
+             f'load {_num((host.get("loadavg_start") or [None])[0])}, '
+             f'steal {_num(host.get("steal_pct"))} %, {_num(host.get("wall_s"))} s']
+    head = f'  {"figure":<26}{"median":>12}{"p99 (worse tail)":>18}   {"target":<34}result'
+    lines += [head, '  ' + '-' * (len(head) - 2)]
+
+    def row(label, fig, unit, key=None):
+        fig = fig or {}
+        entry = tg.get(key) if key else None
+        lines.append(f'  {label:<26}{_num(fig.get("median")) + " " + unit:>12}'
+                     f'{_num(fig.get("p99")) + " " + unit:>18}   '
+                     f'{(entry or {}).get("target", ""):<34}'
+                     f'{_verdict(entry) if entry else ""}')
+
+    row('calibration loop', result.get('calibration_ns'), 'ns')
+    row('controller step', result.get('step_us'), 'us', 'step_us')
+    row('plant step (1 period)', result.get('plant_step_us'), 'us')
+    row('simulation real-time', result.get('sim_rtf'), 'x', 'sim_rtf')
+    row('lockstep over virtual CAN', result.get('lockstep_hz'), 'Hz', 'lockstep_hz')
+    lines.append('')
+    timer = result.get('timer') or {}
+    lines.append(f'  {"timer lateness":<18}{"p50 us":>9}{"p99 us":>10}{"p99.9 us":>10}'
+                 f'{"missed/cycles":>16}   result (p99, missed)')
+    for rate in TIMER_RATES:
+        fig = timer.get(str(rate))
+        if fig is None:
+            lines.append(f'  {rate} Hz: not measured')
+            continue
+        for label, f in ((f'{rate} Hz loop', fig), (f'{rate} Hz floor', fig['floor'])):
+            verdict = ''
+            if f is fig:
+                verdict = (f'{_verdict(tg[f"timer_{rate}_p99"])}, '
+                           f'{_verdict(tg[f"timer_{rate}_missed"])}')
+            missed = f'{f["missed"]}/{f["cycles"]}'
+            lines.append(f'  {label:<18}{_num(f["p50_us"]):>9}{_num(f["p99_us"]):>10}'
+                         f'{_num(f["p999_us"]):>10}{missed:>16}   {verdict}')
+    lines.append('')
+    for label, key, unit in (('recorder, no drop', 'recorder_msgs_per_s', 'msgs/s'),
+                             ('analysis throughput', 'analyze_msgs_per_s', 'msgs/s'),
+                             ('analysis peak RSS', 'analyze_peak_rss_mb', 'MB')):
+        entry = tg[key]
+        lines.append(f'  {label:<26}{_num(result.get(key)) + " " + unit:>16}   '
+                     f'{entry["target"]:<30}{_verdict(entry)}')
+    for name, prof in (result.get('profiles') or {}).items():
+        lines.append('')
+        lines.append(f'  profile {name} (cProfile, own time share; '
+                     f'{_num(prof["profiled_us_per_call"])} us/call under the profiler)')
+        for row_ in prof['top'][:6]:
+            lines.append(f'    {row_["tottime_pct"]:5.1f} % own   {row_["function"]}')
+        if name.startswith(('lockstep', 'timer')):
+            for row_ in prof['top_cumulative'][1:7]:
+                lines.append(f'    {row_["cumtime_pct"]:5.1f} % cum.  {row_["function"]}')
+    for name, text in (result.get('errors') or {}).items():
+        lines.append(f'  ERROR in {name}: {text}')
+    return '\n'.join(lines)
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else argv
+    try:
+        args = _parser().parse_args(argv)
+        name = args.scale or os.environ.get('TSIC_BENCH_SCALE') or (
+            'quick' if args.quick else 'full')
+        if name not in SCALES:
+            raise _UsageError(f'unknown scale {name!r} (TSIC_BENCH_SCALE)')
+        sections = SECTIONS
+        if args.only:
+            sections = tuple(s.strip() for s in args.only.split(',') if s.strip())
+            unknown = [s for s in sections if s not in SECTIONS]
+            if unknown:
+                raise _UsageError(f'unknown section {unknown[0]!r} (known: '
+                                  f'{", ".join(SECTIONS)})')
+        for value, what in ((args.timer_duration, '--timer-duration'),
+                            (args.analyze_duration, '--analyze-duration')):
+            if value is not None and not value > 0:
+                raise _UsageError(f'{what} must be > 0')
+    except _UsageError as exc:
+        print(f'{PROG}: {exc}', file=sys.stderr)
+        return 2
+    result = run(SCALES[name], sections, args.timer_duration, args.analyze_duration,
+                 args.workdir, not args.no_realtime)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(table(result))
+    return 1 if result['errors'] else 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,395 @@
+"""I/O figures of `tsic-bench`: recording throughput and offline-analysis throughput.
+
+Recorder: `tsic-recorder --ros-args -p bag:=PATH` runs as a subprocess; a publisher in a
+second process (``python -m tsic_ros.analysis.bench_io publish CONFIG``) publishes the
+controller's four topics with the controller node's QoS (reliable, depth 1000), in stages
+of increasing rate paced by absolute deadlines, with a pause after each stage so that the
+recorder can catch up. Every message carries its stage in its header stamp (sec = stage + 1,
+nanosec = cycle), so that the bag, read back with `BagReader`, tells what each stage lost.
+The figure is the highest rate a stage achieved with nothing lost.
+
+Analysis: a bag of the five topics the recorder records by default at 1 kHz each (the
+controller's four + the plant's ground truth), written with `BagWriter` from serialized
+messages (templates serialized once by rclpy, values patched in), its values a simulated
+closed-loop run tiled over the duration; then `tsic-analyze --json BAG` as a subprocess,
+its wall time and its own peak RSS (`os.wait4`: this child's rusage, not the largest of all
+children).
+"""
+
+import json
+import math
+import os
+import shutil
+import signal
+import struct
+import subprocess
+import sys
+import time
+
+TOPICS = ('/joint_states', '/tsic/torque_sensor', '/tsic/external_torque',
+          '/tsic/controller_state')
+GROUND_TRUTH = '/tsic/plant/ground_truth'
+T0_NS = 1_700_000_000 * 1_000_000_000
+_STAMP = struct.Struct('<iI')
+
+
+def executable(name):
+    """A console script of this environment (beside the running Python)."""
+    path = os.path.join(os.path.dirname(sys.executable), name)
+    if os.path.exists(path):
+        return [path]
+    entry = name.replace('tsic-', '')
+    return [sys.executable, '-c', f'import sys; from tsic_ros import cli; sys.exit(cli.{entry}())']
+
+
+# -- a child's own resource usage ---------------------------------------------------------
+
+# ru_maxrss survives execve: a child forked from this (large, possibly mlockall'ed) process
+# starts its life with our resident set, and os.wait4 on it would report ours. So each
+# measured command is started by a small fresh Python, which waits for it and writes the
+# command's own rusage to a file; SIGINT / SIGTERM sent to it are passed on.
+_WRAPPER = r"""
+import json, os, signal, subprocess, sys, time
+out = sys.argv[1]
+start = time.monotonic()
+child = subprocess.Popen(sys.argv[2:])
+for sig in (signal.SIGINT, signal.SIGTERM):
+    signal.signal(sig, lambda s, f: child.send_signal(s))
+_, status, ru = os.wait4(child.pid, 0)
+child.returncode = os.waitstatus_to_exitcode(status)
+with open(out, 'w') as f:
+    json.dump({'code': child.returncode, 'wall_s': time.monotonic() - start,
+               'maxrss_kb': ru.ru_maxrss, 'cpu_s': ru.ru_utime + ru.ru_stime}, f)
+sys.exit(0)
+"""
+
+
+class Measured:
+    """A command run under the rusage wrapper; `wait()` returns its own usage."""
+
+    def __init__(self, command, usage_path, **popen_kwargs):
+        self._usage_path = usage_path
+        if os.path.exists(usage_path):
+            os.remove(usage_path)
+        self.proc = subprocess.Popen([sys.executable, '-c', _WRAPPER, usage_path] + command,
+                                     **popen_kwargs)
+
+    def send_signal(self, sig):
+        self.proc.send_signal(sig)
+
+    def wait(self, timeout=None):
+        """{'code', 'wall_s', 'maxrss_kb', 'cpu_s'}; kills it after `timeout` seconds."""
+        try:
+            self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        try:
+            with open(self._usage_path, encoding='utf-8') as f:
+                return json.load(f)
+        except (OSError, ValueError):
+            return {'code': self.proc.returncode, 'wall_s': math.nan, 'maxrss_kb': 0,
+                    'cpu_s': math.nan}
+
+
+# -- serialized message templates ---------------------------------------------------------
+
+class Template:
+    """A serialized message whose stamp and float64 values are patched in place."""
+
+    def __init__(self, msg, sentinels):
+        from rclpy.serialization import serialize_message
+
+        data = serialize_message(msg)
+        if data[1] != 1:
+            raise RuntimeError('expected little-endian CDR')
+        offsets = []
+        for value in sentinels:
+            packed = struct.pack('<d', value)
+            offset = data.find(packed)
+            if offset < 0 or data.find(packed, offset + 1) >= 0:
+                raise RuntimeError('cannot locate a value in the serialized message')
+            offsets.append(offset)
+        self.buffer = bytearray(data)
+        contiguous = all(b - a == 8 for a, b in zip(offsets, offsets[1:]))
+        self._offsets = offsets
+        self._block = struct.Struct(f'<{len(offsets)}d') if contiguous else None
+
+    def render(self, stamp_ns, values):
+        buf = self.buffer
+        _STAMP.pack_into(buf, 4, stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000)
+        if self._block is not None:
+            self._block.pack_into(buf, self._offsets[0], *values)
+        else:
+            for offset, value in zip(self._offsets, values):
+                struct.pack_into('<d', buf, offset, value)
+        return bytes(buf)
+
+
+def _sentinels(n, base):
+    return [base + (i + 1) / 7.0 for i in range(n)]
+
+
+def templates():
+    """{topic: (type, Template)} of the five recorded topics, built as the nodes build them."""
+    from tsic_ros.nodes import messages
+
+    stamp = messages.time_msg(0.0)
+    out = {}
+    s = _sentinels(3, 987654.0)
+    out['/joint_states'] = ('sensor_msgs/msg/JointState', Template(
+        messages.joint_state(stamp, 'tsic_joint', *s), s))
+    s = _sentinels(1, 876543.0)
+    out['/tsic/torque_sensor'] = ('geometry_msgs/msg/WrenchStamped', Template(
+        messages.wrench_z(stamp, 'tsic_joint', s[0]), s))
+    s = _sentinels(1, 765432.0)
+    out['/tsic/external_torque'] = ('geometry_msgs/msg/WrenchStamped', Template(
+        messages.wrench_z(stamp, 'tsic_joint', s[0]), s))
+    s = _sentinels(len(messages.CONTROLLER_STATE_LABELS), 654321.0)
+    out['/tsic/controller_state'] = ('sensor_msgs/msg/JointState', Template(
+        messages.labelled(stamp, messages.CONTROLLER_STATE_LABELS, s), s))
+    s = _sentinels(len(messages.GROUND_TRUTH_LABELS), 543210.0)
+    out[GROUND_TRUTH] = ('sensor_msgs/msg/JointState', Template(
+        messages.labelled(stamp, messages.GROUND_TRUTH_LABELS, s), s))
+    return out
+
+
+# -- recorder -----------------------------------------------------------------------------
+
+def _publisher_main(config):
+    """The publishing process: stages of paced publishing; prints their JSON on stdout."""
+    import rclpy
+    from geometry_msgs.msg import WrenchStamped
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    rclpy.init()
+    node = rclpy.create_node('tsic_bench_publisher')
+    qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    kinds = {'sensor_msgs/msg/JointState': JointState,
+             'geometry_msgs/msg/WrenchStamped': WrenchStamped}
+    built = templates()
+    pubs = []
+    for topic in TOPICS:
+        type_name, template = built[topic]
+        pubs.append((node.create_publisher(kinds[type_name], topic, qos), template.buffer))
+    deadline = time.monotonic() + config['match_timeout_s']
+    while any(p.get_subscription_count() < 1 for p, _ in pubs):
+        if time.monotonic() > deadline:
+            print(json.dumps({'error': 'the recorder did not subscribe in time'}))
+            return 3
+        time.sleep(0.05)
+    time.sleep(config['settle_s'])
+    stages = []
+    per_cycle = len(pubs)
+    pack = _STAMP.pack_into
+    monotonic = time.monotonic
+    for index, rate in enumerate(config['rates']):
+        cycle_hz = rate / per_cycle if rate > 0 else 0.0
+        sec = index + 1
+        k = 0
+        start = monotonic()
+        end = start + config['stage_s']
+        while True:
+            now = monotonic()
+            if now >= end:
+                break
+            if cycle_hz:
+                due = start + k / cycle_hz
+                if due > now:
+                    time.sleep(due - now)
+                    continue
+            for pub, buf in pubs:
+                pack(buf, 4, sec, k)
+                pub.publish(bytes(buf))
+            k += 1
+        elapsed = monotonic() - start
+        stages.append({'target_msgs_per_s': rate, 'published': k * per_cycle,
+                       'elapsed_s': elapsed})
+        time.sleep(config['pause_s'])
+    print(json.dumps({'stages': stages}))
+    node.destroy_node()
+    rclpy.try_shutdown()
+    return 0
+
+
+def _bag_counts_by_stage(path):
+    from tsic_ros.analysis.bag_reader import BagReader
+
+    counts = {}
+    wanted = frozenset(TOPICS)
+    reader = BagReader(path)
+    for topic, _, data in reader.messages(raw=True):
+        if topic in wanted and len(data) >= 12:
+            sec = struct.unpack_from('<i' if data[1] else '>i', data, 4)[0]
+            counts[sec] = counts.get(sec, 0) + 1
+    return counts, list(reader.truncated)
+
+
+def recorder_figures(workdir, rates, stage_s, pause_s, env, match_timeout_s=60.0):
+    """Highest no-drop recording rate (msgs/s) and the stages behind it."""
+    bag = os.path.join(workdir, 'recorder_bag')
+    if os.path.exists(bag):
+        shutil.rmtree(bag)
+    log_path = os.path.join(workdir, 'recorder.log')
+    config = {'rates': list(rates), 'stage_s': stage_s, 'pause_s': pause_s,
+              'match_timeout_s': match_timeout_s, 'settle_s': 0.5}
+    budget = match_timeout_s + len(rates) * (stage_s + pause_s) + 60.0
+    with open(log_path, 'wb') as log:
+        recorder = Measured(executable('tsic-recorder') + ['--ros-args', '-p', f'bag:={bag}'],
+                            os.path.join(workdir, 'recorder.usage.json'), env=env,
+                            stdout=log, stderr=subprocess.STDOUT)
+        try:
+            pub = subprocess.run([sys.executable, '-m', 'tsic_ros.analysis.bench_io',
+                                  'publish', json.dumps(config)], env=env,
+                                 capture_output=True, timeout=budget)
+            time.sleep(max(pause_s, 0.5))  # let the last messages reach the bag
+        finally:
+            recorder.send_signal(signal.SIGINT)
+            usage = recorder.wait(timeout=60)
+    lines = [line for line in pub.stdout.decode(errors='replace').splitlines()
+             if line.startswith('{')]
+    result = json.loads(lines[-1]) if lines else {}
+    if 'stages' not in result:
+        raise RuntimeError(f'publisher failed (exit {pub.returncode}): '
+                           f'{result.get("error") or pub.stderr.decode(errors="replace")[-500:]}')
+    counts, truncated = _bag_counts_by_stage(bag)
+    stages = []
+    best = 0.0
+    for index, stage in enumerate(result['stages']):
+        recorded = counts.get(index + 1, 0)
+        achieved = stage['published'] / stage['elapsed_s'] if stage['elapsed_s'] > 0 else 0.0
+        lost = stage['published'] - recorded
+        stages.append({'target_msgs_per_s': stage['target_msgs_per_s'] or 'max',
+                       'achieved_msgs_per_s': achieved, 'published': stage['published'],
+                       'recorded': recorded, 'lost': lost})
+        if lost == 0 and stage['published'] > 0:
+            best = max(best, achieved)
+    recorded = sum(counts.values())
+    details = {'stages': stages, 'stage_s': stage_s, 'pause_s': pause_s,
+               'recorder_exit_code': usage['code'], 'recorder_cpu_s': usage['cpu_s'],
+               'recorder_peak_rss_mb': usage['maxrss_kb'] / 1024.0,
+               'recorded_messages': recorded,
+               'recorder_msgs_per_cpu_s': recorded / usage['cpu_s']
+               if usage['cpu_s'] and usage['cpu_s'] > 0 else math.nan,
+               'note': 'the recorder CPU time includes its start-up and idle waits',
+               'truncated_files': truncated,
+               'topics': list(TOPICS), 'publisher_qos': 'reliable, keep last 1000'}
+    return best, details
+
+
+def publisher_entry(argv):
+    if len(argv) != 2 or argv[0] != 'publish':
+        print('usage: python -m tsic_ros.analysis.bench_io publish CONFIG_JSON', file=sys.stderr)
+        return 2
+    return _publisher_main(json.loads(argv[1]))
+
+
+# -- analysis -----------------------------------------------------------------------------
+
+def _series(rate_hz):
+    """One period of the benchmark's move, closed loop, sampled at `rate_hz`."""
+    import numpy as np
+
+    from tsic_ros.analysis.bench_core import (MOVE_TIMES_S, PeriodicMove, controller_params,
+                                              scenario)
+    from tsic_ros.analysis.simulate import simulate
+    from tsic_ros.plant.params import PlantParams
+
+    params = controller_params()
+    decimate = max(1, int(round(1.0 / (rate_hz * params.ts_s))))
+    dt = decimate * params.ts_s
+    move = PeriodicMove()
+    run = simulate(params, PlantParams(), scenario(), move, MOVE_TIMES_S[-1], decimate)
+    omega_cmd = np.array([move.sample(t)[1] for t in run['t_s'].tolist()])
+    omega_l = np.gradient(run['theta_l_rad'], dt)
+    n = params.n
+    cs = np.column_stack([run['theta_cmd_rad'], omega_cmd, run['theta_l_rad'],
+                          run['theta_m_rad'], run['kf'], run['theta_c_rad'],
+                          run['tau_dis_nm'], run['tau_bl_nm'], run['tau_ext_hat_nm'],
+                          run['tau_m_nm']])
+    gt = np.column_stack([run['theta_m_rad'], run['theta_l_rad'], omega_l,
+                          run['tau_ext_true_nm'], run['tau_contact_nm'], run['tau_s_nm']])
+    js = np.column_stack([run['theta_l_rad'], omega_l, n * run['tau_m_nm']])
+    return {
+        '/joint_states': [tuple(r) for r in js.tolist()],
+        '/tsic/torque_sensor': [(x,) for x in run['tau_sensor_nm'].tolist()],
+        '/tsic/external_torque': [(x,) for x in run['tau_ext_hat_nm'].tolist()],
+        '/tsic/controller_state': [tuple(r) for r in cs.tolist()],
+        GROUND_TRUTH: [tuple(r) for r in gt.tolist()],
+    }
+
+
+def generate_bag(path, duration_s, rate_hz=1000.0):
+    """Write the analysis bag; returns (messages, seconds spent writing)."""
+    from tsic_ros.analysis.bag_writer import BagWriter
+
+    built = templates()
+    series = _series(rate_hz)
+    topics = list(built)
+    rows = [series[t] for t in topics]
+    renders = [built[t][1].render for t in topics]
+    period = len(rows[0])
+    dt_ns = int(round(1e9 / rate_hz))
+    cycles = int(round(duration_s * rate_hz))
+    t0 = time.perf_counter()
+    with BagWriter(path) as writer:
+        for topic in topics:
+            writer.add_topic(topic, built[topic][0])
+        write = writer.write
+        jobs = list(zip(topics, renders, rows))
+        for k in range(cycles):
+            stamp = T0_NS + k * dt_ns
+            log = stamp + 50_000
+            j = k % period
+            for topic, render, values in jobs:
+                write(topic, render(stamp, values[j]), log, stamp, k & 0xFFFFFFFF)
+        count = writer.message_count
+    return count, time.perf_counter() - t0
+
+
+def analyze_figures(workdir, duration_s, env, timeout_s=4 * 3600):
+    """Throughput (msgs/s, wall) and peak RSS (MB) of `tsic-analyze --json` on the bag."""
+    bag = os.path.join(workdir, f'analysis_bag_{duration_s:g}s')
+    marker = os.path.join(workdir, f'.analysis_bag_{duration_s:g}s.json')
+    reused = os.path.exists(marker) and os.path.isdir(bag)
+    if reused:  # a kept --workdir: the same bag as last time
+        with open(marker, encoding='utf-8') as f:
+            messages, write_s = json.load(f)
+    else:
+        if os.path.exists(bag):
+            shutil.rmtree(bag)
+        messages, write_s = generate_bag(bag, duration_s)
+        with open(marker, 'w', encoding='utf-8') as f:
+            json.dump([messages, write_s], f)
+    size = sum(os.path.getsize(os.path.join(bag, f)) for f in os.listdir(bag))
+    out_path = os.path.join(workdir, 'analyze.json')
+    err_path = os.path.join(workdir, 'analyze.err')
+    with open(out_path, 'wb') as out, open(err_path, 'wb') as err:
+        child = Measured(executable('tsic-analyze') + ['--json', bag],
+                         os.path.join(workdir, 'analyze.usage.json'), env=env,
+                         stdout=out, stderr=err)
+        usage = child.wait(timeout=timeout_s)
+    code, wall, cpu = usage['code'], usage['wall_s'], usage['cpu_s']
+    with open(out_path, encoding='utf-8', errors='replace') as f:
+        text = f.read()
+    if code != 0:
+        with open(err_path, encoding='utf-8', errors='replace') as f:
+            raise RuntimeError(f'tsic-analyze exited {code}: {f.read()[-500:]}')
+    result = json.loads(text)
+    read = int(result.get('message_count', 0))
+    details = {'bag_duration_s': duration_s, 'bag_messages': messages, 'bag_bytes': size,
+               'bag_reused': reused, 'bag_topics_at_hz': 1000.0,
+               'bag_write_msgs_per_s': messages / write_s if write_s > 0 else math.nan,
+               'analyze_wall_s': wall, 'analyze_cpu_s': cpu,
+               'analyze_msgs_per_cpu_s': read / cpu if cpu > 0 else math.nan,
+               'messages_read': read, 'topics': sorted(result.get('message_counts', {}))}
+    return read / wall if wall > 0 else 0.0, usage['maxrss_kb'] / 1024.0, details
+
+
+if __name__ == '__main__':
+    sys.exit(publisher_entry(sys.argv[1:]))

@@ -1,0 +1,315 @@
+"""Timer-mode figures of `tsic-bench`: the control loop's lateness beside a bare loop's.
+
+These VMs stall (SPEC §9), so a loop's lateness means something only next to a bare loop's
+measured alternately in the same run: blocks of `block_s` run A (floor) B (real) A B … in
+one thread, after a warm-up of each.
+
+- *floor*: a bare loop waiting for absolute deadlines exactly as the control loop does
+  (`control_loop._wait_until`: sleep to `SPIN_MARGIN_S` before the deadline, then spin).
+- *real*: `ControlLoop._cycle` — SYNC, replies, the real `JointController` step, the torque
+  command, and the controller node's four messages, built and published by the publish
+  callback the node hands its loop (`ControllerNode._publish_sample`, on a ControllerNode
+  that is constructed but never configured or spun: its own rclpy publishers and QoS)
+  — driven from this module's copy of `ControlLoop._run`'s timing (same deadline, lateness
+  and skip rule), so that it can alternate with the floor in one thread. The virtual drive
+  (`VirtualDrive` on a `virtual` bus) answers in the same thread, right after each SYNC and
+  each command, so its plant step (one period, 10 sub-steps) is inside the cycle and no
+  second Python thread competes for the GIL.
+
+Both run in one thread with the control loop's real-time settings (`realtime.apply`:
+SCHED_FIFO, mlockall, where the OS allows), as the node's loop thread does.
+"""
+
+import math
+import os
+import threading
+import time
+from array import array
+
+from tsic_ros.analysis.bench_core import PeriodicMove, controller_params, percentile, scenario
+
+METHOD = ('own timed loop replicating ControlLoop._run (control_loop._wait_until, same '
+          'lateness and skip rule) calling ControlLoop._cycle; drive served in the same thread')
+
+
+class _Offset:
+    """The periodic move, started at loop time t0."""
+
+    def __init__(self, t0_s):
+        self._t0 = t0_s
+        self._move = PeriodicMove()
+
+    def sample(self, t_s):
+        return self._move.sample(t_s - self._t0)
+
+
+def _publisher(node, ratio):
+    """The controller node's own publish callback, or a replica when it cannot be used.
+
+    `node` is a :class:`~tsic_ros.nodes.controller_node.ControllerNode` (constructed, not
+    configured): its publishers have the node's topics and QoS, and its `_publish_sample`
+    is the callback the node hands its ControlLoop. It needs what `on_activate` sets
+    (`_joint`, `_ratio`). If that code path changed shape, a replica builds the same four
+    messages with tsic_ros.nodes.messages on the same publishers (said in the details).
+
+    :returns: (callable(sample), description)
+    """
+    from tsic_ros.nodes import messages
+
+    node._joint = 'tsic_joint'
+    node._ratio = ratio
+
+    def replica(s):
+        stamp = messages.time_msg(s.t_s)
+        st = s.state
+        node._pub_joint.publish(messages.joint_state(
+            stamp, node._joint, s.theta_l_rad, s.omega_l_rad_s, ratio * s.tau_m_nm))
+        if not math.isnan(s.sensor_torque_nm):
+            node._pub_sensor.publish(messages.wrench_z(stamp, node._joint,
+                                                       s.sensor_torque_nm))
+        node._pub_ext.publish(messages.wrench_z(stamp, node._joint, st.tau_ext_nm))
+        node._pub_state.publish(messages.labelled(
+            stamp, messages.CONTROLLER_STATE_LABELS,
+            (s.theta_cmd_rad, s.omega_cmd_rad_s, s.theta_l_rad, s.theta_m_rad, st.kf_kgm2,
+             st.theta_c_rad, st.tau_dis_nm, st.tau_bl_nm, st.tau_ext_nm, s.tau_m_nm)))
+
+    own = getattr(node, '_publish_sample', None)
+    return (own, 'ControllerNode._publish_sample') if callable(own) else \
+        (replica, 'replica of ControllerNode._publish_sample (tsic_ros.nodes.messages)')
+
+
+class TimerRig:
+    """One ControlLoop at `rate_hz` over a `virtual` bus, publishing through `node`
+    (a ControllerNode, see :func:`_publisher`)."""
+
+    def __init__(self, rate_hz, node):
+        from tsic_ros.hal.device import DeviceEndpoint
+        from tsic_ros.hal.drive import DriveLink
+        from tsic_ros.hal.encoder import Encoder
+        from tsic_ros.hal.transport import CanTransport
+        from tsic_ros.nodes.control_loop import ControlLoop, LoopConfig
+        from tsic_ros.nodes.virtual_drive import DriveConfig, VirtualDrive
+        from tsic_ros.control.joint_controller import JointController
+        from tsic_ros.plant.actuator import Actuator
+        from tsic_ros.plant.params import PlantParams
+
+        class ServedLink(DriveLink):
+            """DriveLink whose drive answers at once, in this thread, on the same bus."""
+
+            drive = None
+
+            def send_sync(self):
+                ok = super().send_sync()
+                self.drive.serve_one(0)
+                return ok
+
+            def send_torque(self, torque_nm, enable=True, fault_reset=False):
+                ok = super().send_torque(torque_nm, enable, fault_reset)
+                self.drive.serve_one(0)
+                return ok
+
+        self.config = config = LoopConfig(mode='timer', rate_hz=float(rate_hz))
+        period = config.period_s
+        channel = f'tsic_bench_t{int(rate_hz)}_{os.getpid()}_{time.monotonic_ns()}'
+        self._transports = [CanTransport('virtual', channel), CanTransport('virtual', channel)]
+        pp = PlantParams()
+        self.link = ServedLink(self._transports[0], 1,
+                               max_missed_cycles=config.max_missed_cycles,
+                               expect_sensor=config.expect_sensor)
+        self.drive = VirtualDrive(DeviceEndpoint(self._transports[1], 1),
+                                  Actuator(pp, scenario(), period), DriveConfig())
+        self.link.drive = self.drive
+        params = controller_params(period)
+        publish, self.publish_path = _publisher(node, params.n)
+        self.published = 0
+
+        def count_and_publish(sample):
+            publish(sample)
+            self.published += 1
+
+        self.loop = ControlLoop(self.link, JointController(params), Encoder(pp.counts_per_rev_m),
+                                Encoder(pp.counts_per_rev_l), config, count_and_publish, 0.0)
+        self.loop.submit(('trajectory', lambda t_now, current: _Offset(t_now)))
+        self.k_total = 0
+
+    def close(self):
+        for transport in self._transports:
+            transport.close()
+
+
+class _Record:
+    def __init__(self):
+        self.lateness_s = array('d')
+        self.cycle_s = array('d')
+        self.cycle_cpu_s = array('d')
+        self.missed = 0
+        self.skipped = 0
+
+    def summary(self):
+        late = self.lateness_s
+        if not late:
+            return {'p50_us': 0.0, 'p99_us': 0.0, 'p999_us': 0.0, 'missed': 0, 'cycles': 0}
+        return {'p50_us': percentile(late, 0.5) * 1e6, 'p99_us': percentile(late, 0.99) * 1e6,
+                'p999_us': percentile(late, 0.999) * 1e6, 'missed': self.missed,
+                'cycles': len(late)}
+
+
+def _block(rig, seconds, record, real):
+    """One block of `seconds` of deadlines; `record` None for a warm-up."""
+    from tsic_ros.nodes.control_loop import _wait_until
+
+    monotonic, thread_time = time.monotonic, time.thread_time
+    period = rig.config.period_s
+    periods = max(1, int(round(seconds / period)))
+    loop = rig.loop
+    cycle = loop._cycle
+    t0_s, base = loop._t0, rig.k_total
+    start = monotonic()
+    k = 0
+    while k < periods:
+        deadline = start + k * period
+        _wait_until(deadline)
+        now = monotonic()
+        late = now - deadline
+        if late > period:
+            skip = int(late // period)
+            k += skip
+            if record is not None:
+                record.missed += 1
+                record.skipped += skip
+        if real:
+            c0 = thread_time()
+            cycle(t0_s + (base + k) * period)
+            loop.stats.cycles += 1
+            if record is not None:
+                record.cycle_cpu_s.append(thread_time() - c0)
+                record.cycle_s.append(monotonic() - now)
+        if record is not None:
+            record.lateness_s.append(late)
+        k += 1
+    if real:
+        rig.k_total += k
+
+
+def _alternate(rig, duration_s, block_s, warmup_s):
+    floor, real = _Record(), _Record()
+    _block(rig, warmup_s, None, False)
+    _block(rig, warmup_s, None, True)
+    blocks = max(1, int(round(duration_s / block_s)))
+    for _ in range(blocks):
+        _block(rig, block_s, floor, False)
+        _block(rig, block_s, real, True)
+    return floor, real, blocks
+
+
+def _cycle_costs(rate, node, cycles):
+    """Back-to-back real cycles (no waiting), in the caller's thread: the CPU time of a
+    cycle with and without the four messages, and a cProfile of where it goes."""
+    from tsic_ros.analysis.bench_core import _profiler, _top
+
+    rig = TimerRig(rate, node)
+    loop, cpu = rig.loop, time.thread_time
+    period = rig.config.period_s
+    k = 0
+
+    def cycles_cpu_us(n):
+        nonlocal k
+        c0 = cpu()
+        for _ in range(n):
+            loop._cycle(k * period)
+            k += 1
+        return (cpu() - c0) * 1e6 / n
+
+    try:
+        cycles_cpu_us(50)  # warm-up, and the first feedback primes the controller
+        with_publish = cycles_cpu_us(cycles)
+        publish, loop._publish = loop._publish, None
+        without = cycles_cpu_us(cycles)
+        loop._publish = publish
+        prof = _profiler()
+        prof.enable()
+        cycles_cpu_us(cycles)
+        prof.disable()
+    finally:
+        rig.close()
+    costs = {'cycle_cpu_us': with_publish, 'cycle_without_publishing_cpu_us': without,
+             'publishing_4_messages_cpu_us': with_publish - without, 'cycles': cycles}
+    return costs, _top(prof, cycles, n=12)
+
+
+def timer_figures(rates, duration_s, block_s, warmup_s, realtime_on=True, profile_cycles=0,
+                  domain_id=None):
+    """Lateness of the real loop and of its floor at each rate.
+
+    :param duration_s: seconds of deadlines per rate for each of the two loops
+    :param block_s: length of one A or B block
+    :param profile_cycles: also measure and profile this many unpaced cycles (0: no)
+    :param domain_id: ROS domain of the publishers (None: the environment's)
+    :returns: ({'1000': {p50_us, p99_us, p999_us, missed, cycles, floor: {...}}, ...},
+        details)
+    """
+    import rclpy
+
+    from tsic_ros.nodes import realtime
+    from tsic_ros.nodes.control_loop import SPIN_MARGIN_S, LoopConfig
+
+    from tsic_ros.nodes.controller_node import ControllerNode
+
+    context = rclpy.Context()
+    rclpy.init(context=context, domain_id=domain_id)
+    node = ControllerNode(context=context)  # its publishers; never configured or spun
+    out, details = {}, {'method': METHOD, 'block_s': block_s, 'warmup_s': warmup_s,
+                        'duration_s_each': duration_s, 'spin_margin_us': SPIN_MARGIN_S * 1e6}
+    box = {}
+
+    def body():
+        try:
+            cfg = LoopConfig()
+            box['realtime'] = realtime.apply(cfg.priority, cfg.cpu) if realtime_on \
+                else 'not applied (--no-realtime)'
+            for rate in rates:
+                rig = TimerRig(rate, node)
+                try:
+                    floor, real, blocks = _alternate(rig, duration_s, block_s, warmup_s)
+                finally:
+                    rig.close()
+                box[rate] = (floor, real, blocks, rig)
+        except BaseException as exc:  # noqa: BLE001 - re-raised in the caller's thread
+            box['error'] = exc
+
+    try:
+        thread = threading.Thread(target=body, name='tsic-bench-timer')
+        thread.start()
+        thread.join()
+        if 'error' in box:
+            raise box['error']
+        details['realtime'] = box['realtime']
+        if profile_cycles:  # here, not in the SCHED_FIFO thread: it runs without waiting
+            details['cycle_costs'], details['profile_cycle'] = _cycle_costs(
+                rates[0], node, profile_cycles)
+        for rate in rates:
+            floor, real, blocks, rig = box[rate]
+            key = str(int(rate))
+            figures = real.summary()
+            figures['floor'] = floor.summary()
+            out[key] = figures
+            cycle_us = [x * 1e6 for x in real.cycle_s] or [0.0]
+            cycle_cpu_us = [x * 1e6 for x in real.cycle_cpu_s] or [0.0]
+            details[key] = {
+                'blocks_each': blocks, 'skipped_periods': real.skipped,
+                'floor_skipped_periods': floor.skipped,
+                'cycle_work_us': {'p50': percentile(cycle_us, 0.5),
+                                  'p99': percentile(cycle_us, 0.99), 'max': max(cycle_us)},
+                'cycle_cpu_us': {'p50': percentile(cycle_cpu_us, 0.5),
+                                 'p99': percentile(cycle_cpu_us, 0.99)},
+                'published_cycles': rig.published,
+                'messages_published': rig.published * 4,
+                'missed_feedback': rig.loop.stats.missed_feedback,
+                'controller_fault': rig.loop.faulted, 'fault_reason': rig.loop.fault_reason,
+                'drive_state': getattr(rig.drive.state, 'name', str(rig.drive.state)),
+                'publish_path': rig.publish_path,
+            }
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    return out, details
