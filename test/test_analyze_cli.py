@@ -134,8 +134,8 @@ def test_truncated_bag_is_analysed(runs, tmp_path, capsys):
     assert 0 < result['message_counts']['/tsic/controller_state'] < 2500
 
 
-@pytest.mark.skipif(not EXE.exists(), reason='tsic-analyze is not installed in this venv')
 def test_console_command_bad_input_has_no_traceback(tmp_path):
+    assert EXE.exists(), f'{EXE} is missing: run make setup'
     for argv in ([str(tmp_path / 'missing')], ['compare', str(tmp_path), str(tmp_path)]):
         proc = subprocess.run([str(EXE), *argv], capture_output=True, text=True, timeout=120)
         assert proc.returncode == 2

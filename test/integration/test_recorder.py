@@ -40,8 +40,8 @@ TOPICS = {
     '/joint_states': JointState,
 }
 
-pytestmark = pytest.mark.skipif(not RECORDER.exists(),
-                                reason='tsic-recorder is not installed in this venv')
+# `make setup` installs the console commands; their absence is a failure, not a skip.
+assert RECORDER.exists(), f'{RECORDER} is missing: run make setup'
 
 
 def wait_for(condition, timeout_s, what):
