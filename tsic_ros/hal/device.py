@@ -185,14 +185,10 @@ class DeviceEndpoint:
     # --- internals -------------------------------------------------------------------------
 
     def _send(self, arbitration_id: int, data: bytes) -> bool:
-        try:
-            self.transport.send(arbitration_id, data)
-        except TransportError:
-            if self.transport.closed:
-                raise
-            self.counters.send_failures += 1
-            return False
-        return True
+        if self.transport.try_send(arbitration_id, data):
+            return True
+        self.counters.send_failures += 1
+        return False
 
     def _handle(self, frame: Frame) -> Optional[Event]:
         kind = self._ids.get(frame.arbitration_id)

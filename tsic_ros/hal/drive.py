@@ -272,14 +272,10 @@ class DriveLink:
     # --- internals -------------------------------------------------------------------------
 
     def _send(self, arbitration_id: int, data: bytes) -> bool:
-        try:
-            self.transport.send(arbitration_id, data)
-        except TransportError:
-            if self.transport.closed:
-                raise
-            self.counters.send_failures += 1
-            return False
-        return True
+        if self.transport.try_send(arbitration_id, data):
+            return True
+        self.counters.send_failures += 1
+        return False
 
     def _handle(self, frame: Frame) -> Optional[Union[codec.Feedback, codec.TorqueSensor]]:
         """Process one frame; return it decoded if it is a FEEDBACK / TORQUE_SENSOR reply."""

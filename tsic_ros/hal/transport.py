@@ -123,6 +123,20 @@ class CanTransport:
                 from exc
         self.counters.tx += 1
 
+    def try_send(self, arbitration_id: int, data: bytes) -> bool:
+        """:meth:`send` for the control loop: a failure is counted and reported, not raised.
+
+        :return: False if python-can failed to send (counted in ``tx_errors``).
+        :raises TransportError: only if the transport is closed.
+        """
+        try:
+            self.send(arbitration_id, data)
+        except TransportError:
+            if self._bus is None:
+                raise
+            return False
+        return True
+
     def recv(self, timeout_s: Optional[float] = 0.0) -> Optional[Frame]:
         """Next data frame, waiting at most ``timeout_s`` seconds (0: do not block).
 
