@@ -29,7 +29,11 @@ def test_trajectory_is_tracked_like_offline(rig):
     rig.traj_pub.publish(trajectory_msg('tsic_joint', [(2.0, 1.0)]))
     wait_for(lambda: rig.states and rig.states[-1][1]['theta_cmd_rad'] > 0.5, 60,
              'the trajectory to start')
-    rig.run_cycles(2500)
+    # Judge by what the probe received (it may lag the loop): the end, then 0.5 s more.
+    wait_for(lambda: rig.states[-1][1]['theta_cmd_rad'] >= 1.0 - 1e-9, 120,
+             'the trajectory to end')
+    t_end = rig.states[-1][0]
+    wait_for(lambda: rig.states[-1][0] >= t_end + 0.5, 120, 'the joint to settle')
     moving = [s for _, s in rig.states if 0.0 < s['theta_cmd_rad'] < 1.0 - 1e-9]
     assert len(moving) > 200
     over_can = rmse([(s['theta_cmd_rad'], s['theta_l_rad']) for s in moving])
