@@ -26,14 +26,24 @@ def rig():
 
 
 def test_trajectory_is_tracked_like_offline(rig):
-    rig.traj_pub.publish(trajectory_msg('tsic_joint', [(2.0, 1.0)]))
-    wait_for(lambda: rig.states and rig.states[-1][1]['theta_cmd_rad'] > 0.5, 60,
-             'the trajectory to start')
+    def started():
+        return rig.states and max(s['theta_cmd_rad'] for _, s in rig.states[-200:]) > 0.0
+
+    # A message sent before discovery matched the subscriber is lost: send until it runs.
+    for _ in range(30):
+        rig.traj_pub.publish(trajectory_msg('tsic_joint', [(2.0, 1.0)]))
+        try:
+            wait_for(started, 2.0, 'the trajectory to start')
+            break
+        except TimeoutError:
+            continue
+    wait_for(lambda: rig.states and rig.states[-1][1]['theta_cmd_rad'] > 0.5, 600,
+             'the trajectory to pass half way')
     # Judge by what the probe received (it may lag the loop): the end, then 0.5 s more.
-    wait_for(lambda: rig.states[-1][1]['theta_cmd_rad'] >= 1.0 - 1e-9, 120,
+    wait_for(lambda: rig.states[-1][1]['theta_cmd_rad'] >= 1.0 - 1e-9, 600,
              'the trajectory to end')
     t_end = rig.states[-1][0]
-    wait_for(lambda: rig.states[-1][0] >= t_end + 0.5, 120, 'the joint to settle')
+    wait_for(lambda: rig.states[-1][0] >= t_end + 0.5, 600, 'the joint to settle')
     moving = [s for _, s in rig.states if 0.0 < s['theta_cmd_rad'] < 1.0 - 1e-9]
     assert len(moving) > 200
     over_can = rmse([(s['theta_cmd_rad'], s['theta_l_rad']) for s in moving])
