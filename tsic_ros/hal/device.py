@@ -18,27 +18,17 @@ from tsic_ros.exceptions import FrameError, TransportError
 from tsic_ros.hal import codec
 from tsic_ros.hal.codec import Kind
 from tsic_ros.hal.faults import EMCY_FOR_FAULT, FaultCode
-from tsic_ros.hal.transport import CanTransport, Frame
+from tsic_ros.hal.transport import CanTransport, Counters, Frame
 
 Event = Union[codec.Sync, codec.TorqueCmd]
 
 
-class DeviceCounters:
+class DeviceCounters(Counters):
     """Protocol-level counters of a :class:`DeviceEndpoint` (bus-level ones: transport)."""
 
     __slots__ = ('syncs', 'commands', 'stale_commands', 'foreign', 'feedback_sent',
                  'sensor_sent', 'status_sent', 'emcy_sent', 'send_failures', 'recv_errors')
 
-    def __init__(self) -> None:
-        for name in self.__slots__:
-            setattr(self, name, 0)
-
-    def as_dict(self) -> Dict[str, int]:
-        """Snapshot for diagnostics."""
-        return {name: getattr(self, name) for name in self.__slots__}
-
-    def __repr__(self) -> str:
-        return f'DeviceCounters({self.as_dict()})'
 
 
 class DeviceEndpoint:

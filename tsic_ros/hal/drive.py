@@ -21,7 +21,7 @@ from tsic_ros.exceptions import ConfigError, FrameError, TransportError
 from tsic_ros.hal import codec
 from tsic_ros.hal.codec import Kind
 from tsic_ros.hal.faults import DriveState
-from tsic_ros.hal.transport import CanTransport, Frame
+from tsic_ros.hal.transport import CanTransport, Counters, Frame
 
 # Every SYNC payload precomputed: the loop's SYNC costs no encoding at all.
 _SYNC_DATA = tuple(codec.encode_sync(counter) for counter in range(256))
@@ -62,23 +62,13 @@ class CycleResult(NamedTuple):
         return self.sensor_torque_nm is not None
 
 
-class LinkCounters:
+class LinkCounters(Counters):
     """Protocol-level counters of a :class:`DriveLink` (bus-level ones: transport)."""
 
     __slots__ = ('cycles', 'feedback_missed', 'sensor_missed', 'stale', 'duplicate',
                  'foreign', 'status_frames', 'heartbeat_gaps', 'emcy_frames', 'timeouts',
                  'send_failures', 'recv_errors')
 
-    def __init__(self) -> None:
-        for name in self.__slots__:
-            setattr(self, name, 0)
-
-    def as_dict(self) -> Dict[str, int]:
-        """Snapshot for diagnostics."""
-        return {name: getattr(self, name) for name in self.__slots__}
-
-    def __repr__(self) -> str:
-        return f'LinkCounters({self.as_dict()})'
 
 
 def _check_count(name: str, value: object) -> None:

@@ -30,7 +30,24 @@ class Frame(NamedTuple):
     """Reception time, s, as python-can stamps it (interface clock; often epoch)."""
 
 
-class TransportCounters:
+class Counters:
+    """Integer counters named by ``__slots__``, all zero at start (subclass and list them)."""
+
+    __slots__ = ()
+
+    def __init__(self) -> None:
+        for name in self.__slots__:
+            setattr(self, name, 0)
+
+    def as_dict(self) -> Dict[str, int]:
+        """Snapshot for diagnostics."""
+        return {name: getattr(self, name) for name in self.__slots__}
+
+    def __repr__(self) -> str:
+        return f'{type(self).__name__}({self.as_dict()})'
+
+
+class TransportCounters(Counters):
     """Bus-level counters (monotonic since the transport was opened)."""
 
     __slots__ = ('tx', 'rx', 'tx_errors', 'rx_errors', 'error_frames', 'unknown_id',
@@ -51,13 +68,6 @@ class TransportCounters:
         """Frames whose id is not in the contract (extended / remote frames included)."""
         self.bad_dlc = 0
         """Frames of a known id with a wrong data length."""
-
-    def as_dict(self) -> Dict[str, int]:
-        """Snapshot for diagnostics."""
-        return {name: getattr(self, name) for name in self.__slots__}
-
-    def __repr__(self) -> str:
-        return f'TransportCounters({self.as_dict()})'
 
 
 class CanTransport:
