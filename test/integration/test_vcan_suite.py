@@ -25,7 +25,9 @@ TIMEOUT_S = float(os.environ.get('TSIC_VCAN_SUITE_TIMEOUT_S', '1200'))
 TESTS = os.environ.get('TSIC_VCAN_SUITE_TESTS', 'test/integration/vcan').split()
 INNER_PYTEST = ['-m', 'pytest', '-q', '-p', 'no:cacheprovider',
                 # hypothesis' plugin costs ~30 s of imports in the guest; no vcan test uses it
-                '-p', 'no:hypothesispytest', *TESTS]
+                '-p', 'no:hypothesispytest',
+                # the passing tests' prints (RMSE, peaks) and timings belong in the log too
+                '-rP', '--durations=5', *TESTS]
 WHERE = re.compile(r'^vcan runner: running (in qemu guest|on host)\b.*'
                    r'interface=(\S+) channel=(\S+)', re.MULTILINE)
 SUMMARY = re.compile(r'^=*\s*(.*\b(passed|failed|errors?|skipped|no tests ran)\b.*'

@@ -5,6 +5,12 @@ Runs where vcan0 exists: on a host with CAN support, or inside the QEMU guest th
 the whole scenario (starting processes is the slow part in an emulated guest): a tracked
 trajectory, then the link driven into a wall twice, without and with the ATE
 compensation, switched live through the controller's parameters.
+
+At rest the joint hunts inside its backlash (a slow limit cycle of about ±1 mrad), so
+where an approach starts in that cycle changes the contact peak by more than the
+compensation's effect. Every command is therefore stamped to start at a loop time fixed
+by the previous one, which makes the run deterministic (free_run is lockstep), and the
+contact peaks are checked against an offline replay of the same commands.
 """
 
 import os
@@ -16,6 +22,7 @@ import time
 import numpy as np
 import pytest
 import rclpy
+import yaml
 from geometry_msgs.msg import WrenchStamped
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
@@ -25,9 +32,14 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from tsic_ros.analysis.simulate import simulate
+from tsic_ros.control.command import CommandSource, trajectory_from_points
+from tsic_ros.control.joint_controller import JointController
 from tsic_ros.control.params import ControllerParams
 from tsic_ros.control.trajectory import point_to_point
+from tsic_ros.nodes.messages import time_msg
+from tsic_ros.plant.actuator import Actuator
 from tsic_ros.plant.params import PlantParams, Scenario
+from tsic_ros.validation import build_dataclass
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(
     os.path.abspath(__file__)))))
@@ -36,7 +48,10 @@ CHANNEL = os.environ.get('TSIC_VCAN_CHANNEL', 'vcan0')
 # The guest runs Python ~17x slower than the host: generous, condition-based waits.
 TIMEOUT_S = float(os.environ.get('TSIC_VCAN_TIMEOUT_S', '600'))
 WALL_RAD = 1.6
-SPEED_RAD_S = 2.0
+TS_S = 1e-3
+# A command is published at least this much loop time before it starts (the guest's loop
+# runs at ~50 cycles per wall second, so this is many seconds of wall time).
+LEAD_S = 0.3
 
 
 def ros_args(params):
@@ -53,8 +68,9 @@ class LoopRun:
     def __init__(self, domain_id):
         env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id))
         can = {'can.interface': 'socketcan', 'can.channel': CHANNEL}
+        # The wall is there from the start; the tracking test stays well short of it.
         plant = {**can, 'publish_clock': False, 'publish_every': 1000,
-                 'scenario.wall_angle_rad': WALL_RAD}
+                 'scenario.wall': True, 'scenario.wall_angle_rad': WALL_RAD}
         controller = {**can, 'loop.mode': 'free_run'}
         self.env = env
         self._controller_cmd = ([os.path.join(BIN, 'tsic-controller'), '--ros-args',
@@ -71,6 +87,10 @@ class LoopRun:
         self.node = rclpy.create_node('vcan_probe', context=self.context)
         qos = QoSProfile(depth=100000, reliability=ReliabilityPolicy.RELIABLE)
         self.states, self.sensor = [], []
+        # What was commanded, for the offline replay: (start loop time, points) and
+        # (issued, done, on) of each ATE switch; loop times in s.
+        self.sent, self.switches = [], []
+        self.origin_s = None
         self.node.create_subscription(JointState, '/tsic/controller_state',
                                       lambda m: self.states.append(_labelled(m)), qos)
         self.node.create_subscription(
@@ -118,6 +138,32 @@ class LoopRun:
         self.spin_until(future.done, f'{node} parameters to be set')
         results = future.result().results
         assert all(r.successful for r in results), [r.reason for r in results]
+
+    def schedule(self, points, after_s=None):
+        """Publish `points` to start `after_s` of loop time after the previous command.
+
+        The first command starts LEAD_S from now, half a period off the cycle grid so that
+        no rounding decides on which cycle it begins. Returns the start, loop time in s.
+        """
+        now = self.now()
+        if not self.sent:
+            self.origin_s = now
+            start = now + LEAD_S + 0.5 * TS_S
+        else:
+            start = self.sent[-1][0] + after_s
+        assert start > now + 0.05, (f'the probe fell behind the loop: a command due at '
+                                    f'{start:.3f} s is sent at {now:.3f} s')
+        msg = trajectory(points)
+        msg.header.stamp = time_msg(start)
+        self.traj_pub.publish(msg)
+        self.sent.append((start, points))
+        return start
+
+    def switch_ate(self, on):
+        """Switch the ATE compensation (in Kf and in the impedance) live."""
+        issued = self.now()
+        self.set('controller', control__ate_compensation=on, control__ate_in_impedance=on)
+        self.switches.append((issued, self.now(), on))
 
     def close(self):
         for proc in self.procs:
@@ -173,10 +219,8 @@ def loop():
 
 def test_trajectory_tracked_over_socketcan(loop):
     start = len(loop.states)
-    loop.traj_pub.publish(trajectory([(2.0, 1.0, 0.0)]))
-    loop.spin_until(lambda: any(s['theta_cmd_rad'] > 0.99 for s in loop.states[start:]),
-                    'the trajectory to finish')
-    loop.run_for(0.5, 'the joint to settle')
+    t0 = loop.schedule([(2.0, 1.0, 0.0)])
+    loop.run_for(t0 + 2.5 - loop.now(), 'the trajectory to finish and the joint to settle')
     moving = [s for s in loop.states[start:] if 1e-6 < s['theta_cmd_rad'] < 1.0 - 1e-6]
     assert len(moving) > 500
     err = np.array([s['theta_cmd_rad'] - s['theta_l_rad'] for s in moving])
@@ -187,48 +231,89 @@ def test_trajectory_tracked_over_socketcan(loop):
     assert abs(loop.states[-1]['theta_l_rad'] - 1.0) < 0.01
 
 
-def hit_the_wall(loop, ate):
-    """From rest at 1 rad, ramp to 2 rad/s and go on into the wall; return the peak.
+# From rest at 1 rad: ramp to 2 rad/s, go on into the wall at 1.6 rad (contact ~0.56 s
+# after the start), come back past 1 rad and up to it again, forward: every approach
+# starts from the same history. Times from the start, s; rad; rad/s.
+APPROACH = [(0.5, 1.5, 2.0), (0.8, 2.1, 2.0), (1.5, 0.8, 0.0), (2.5, 1.0, 0.0)]
+CONTACT_WINDOW_S = 1.0
+SETTLED_S = 2.8  # after a start: the motion is over and the joint rests
+ARM_GAP_S = 4.5  # from one start to the next
 
-    The probe receives the two topics with a lag of its own, in no fixed order, so the
-    peak is taken over the sensor's stamps, once both streams have passed the window.
+
+def controller_config():
+    """The `control` section of the parameter file the controller was started with."""
+    with open(os.path.join(ROOT, 'config', 'controller.yaml'), encoding='utf-8') as stream:
+        return yaml.safe_load(stream)['controller']['ros__parameters']['control']
+
+
+def offline_replay(loop, until_s):
+    """The loop's commands at the same loop times, run offline: [(loop time, |sensor|)]."""
+    base = build_dataclass(ControllerParams, dict(controller_config(), ts_s=TS_S), 'control')
+    plant_params = PlantParams()
+    plant = Actuator(plant_params, Scenario(wall=True, wall_angle_rad=WALL_RAD), TS_S)
+    ctrl = JointController(base)
+    rad_m = 2.0 * np.pi / plant_params.counts_per_rev_m
+    rad_l = 2.0 * np.pi / plant_params.counts_per_rev_l
+    ctrl.reset(plant.motor_counts() * rad_m, plant.load_counts() * rad_l)
+    command = CommandSource(plant.load_counts() * rad_l)
+    # Relative to the cycle grid: commands start half a period off it (see schedule()).
+    commands = [(start - loop.origin_s, points) for start, points in loop.sent]
+    switches = [(done - loop.origin_s, on) for _, done, on in loop.switches]
+    record = []
+    for k in range(int((until_s - loop.origin_s) / TS_S) + 1):
+        t = k * TS_S
+        while commands and commands[0][0] < t + TS_S:
+            start, points = commands.pop(0)
+            times, pos, vel = zip(*points)
+            command.follow(trajectory_from_points(start, command.last, times, pos, vel))
+        while switches and switches[0][0] <= t:
+            on = switches.pop(0)[1]
+            ctrl.retune(base.replace(ate_compensation=on, ate_in_impedance=on))
+        p_cmd, v_cmd, a_cmd = command.sample(t)
+        plant.step(ctrl.step(plant.motor_counts() * rad_m, plant.load_counts() * rad_l,
+                             p_cmd, v_cmd, a_cmd))
+        record.append((t + loop.origin_s, abs(plant.sensor_torque_nm())))
+    return record
+
+
+def peak_in(samples, t0, t1):
+    return max(abs(torque) for t, torque in samples if t0 <= t <= t1)
+
+
+def hit_the_wall(loop, ate, gate_nm):
+    """Switch the compensation at rest, approach the wall; return the approach's start.
+
+    The switch lands on some cycle of the rest; while |τ̂ext| stays under the ATE gate the
+    two settings give the same torque, so which cycle it was does not change the run.
     """
-    loop.set('controller', control__ate_compensation=ate, control__ate_in_impedance=ate)
-    ramp = 0.5
-    first = len(loop.states)
-    loop.traj_pub.publish(trajectory([(ramp, 1.0 + 0.5 * SPEED_RAD_S * ramp, SPEED_RAD_S)]))
-    picked = {}
-
-    def started():
-        for s in loop.states[picked.get('scan', first):]:
-            if s['theta_cmd_rad'] > 1.0 + 1e-6:
-                picked['t'] = s['t']
-                return True
-        picked['scan'] = len(loop.states)
-        return False
-
-    loop.spin_until(started, 'the approach to start')
-    t0, t1 = picked['t'], picked['t'] + 1.0
-    loop.spin_until(lambda: loop.now() > t1 and loop.sensor and loop.sensor[-1][0] > t1,
+    previous = loop.sent[-1][0]
+    loop.run_for(previous + SETTLED_S - loop.now(), 'the joint to rest')
+    loop.switch_ate(ate)
+    issued, done, _ = loop.switches[-1]
+    resting = [abs(s['tau_ext_nm']) for s in loop.states if issued <= s['t'] <= done + TS_S]
+    assert resting and max(resting) < gate_nm, (
+        f'the ATE switch did not land in the rest: |tau_ext| up to {max(resting):.3f} N·m')
+    start = loop.schedule(APPROACH, ARM_GAP_S)
+    end = start + CONTACT_WINDOW_S
+    # The probe receives the two topics with a lag of its own, in no fixed order.
+    loop.spin_until(lambda: loop.now() > end and loop.sensor and loop.sensor[-1][0] > end,
                     'the contact')
-    peak = max(abs(torque) for t, torque in loop.sensor if t0 <= t <= t1)
-    # Come back past 1 rad and up to it again: the next approach must start from the same
-    # history as this one (the gear resting on its forward flank), or the peaks differ by
-    # more than the compensation's effect (offline: 3.6 % instead of 9 %).
-    loop.traj_pub.publish(trajectory([(0.7, 0.8, 0.0), (1.7, 1.0, 0.0)]))
-    loop.run_for(2.5, 'the joint to come back')
-    return peak
+    return start
 
 
 def test_contact_force_reduced_by_ate_over_socketcan(loop):
-    # Start at rest at 1 rad, come there forward (a no-op after the tracking test).
-    loop.traj_pub.publish(trajectory([(1.0, 1.0, 0.0)]))
-    loop.run_for(1.2, 'the joint to reach 1 rad')
-    loop.set('plant', scenario__wall=True)
-    without = hit_the_wall(loop, False)
-    with_ate = hit_the_wall(loop, True)
+    if not loop.sent:  # run on its own: come to rest at 1 rad first
+        loop.schedule([(2.0, 1.0, 0.0)])
+    gate = float(controller_config()['ate_gate_nm'])
+    starts = [hit_the_wall(loop, False, gate), hit_the_wall(loop, True, gate)]
+    replay = offline_replay(loop, starts[-1] + CONTACT_WINDOW_S)
+    without, with_ate = (peak_in(loop.sensor, t, t + CONTACT_WINDOW_S) for t in starts)
+    ref_without, ref_with = (peak_in(replay, t, t + CONTACT_WINDOW_S) for t in starts)
     reduction = 100.0 * (without - with_ate) / without
     print(f'peak torque sensor without ATE {without:.3f} N·m, with {with_ate:.3f} N·m: '
-          f'reduction {reduction:.1f} %', flush=True)
+          f'reduction {reduction:.1f} % (offline replay {ref_without:.3f}, {ref_with:.3f})',
+          flush=True)
     assert without > 5.0  # the wall was hit
+    assert abs(without - ref_without) < 0.02 * ref_without
+    assert abs(with_ate - ref_with) < 0.02 * ref_with
     assert reduction >= 5.0
