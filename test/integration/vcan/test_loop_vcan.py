@@ -236,8 +236,8 @@ def test_trajectory_tracked_over_socketcan(loop):
 # starts from the same history. Times from the start, s; rad; rad/s.
 APPROACH = [(0.5, 1.5, 2.0), (0.8, 2.1, 2.0), (1.5, 0.8, 0.0), (2.5, 1.0, 0.0)]
 CONTACT_WINDOW_S = 1.0
-SETTLED_S = 2.8  # after a start: the motion is over and the joint rests
-ARM_GAP_S = 4.5  # from one start to the next
+SETTLED_S = 2.6  # after a start: the motion is over and the joint rests
+ARM_GAP_S = 3.6  # from one start to the next
 
 
 def controller_config():
