@@ -125,8 +125,13 @@ def _print_json(obj):
     print(json.dumps(obj, indent=2, sort_keys=False, allow_nan=False))
 
 
+def _fields(args):
+    """The fields to read: what the metrics use, every field for plots."""
+    return None if args.plot else metrics.RUN_FIELDS
+
+
 def _analyze(args):
-    run = load_run(args.bag, require=(TOPIC_CONTROLLER_STATE,))
+    run = load_run(args.bag, require=(TOPIC_CONTROLLER_STATE,), fields=_fields(args))
     result = _single_result(run, args)
     if args.plot:
         from tsic_ros.analysis import plots
@@ -143,8 +148,8 @@ def _analyze(args):
 
 def _compare(args):
     need = (TOPIC_CONTROLLER_STATE, TOPIC_TORQUE_SENSOR)
-    run_a = load_run(args.bag_a, require=need)
-    run_b = load_run(args.bag_b, require=need)
+    run_a = load_run(args.bag_a, require=need, fields=_fields(args))
+    run_b = load_run(args.bag_b, require=need, fields=_fields(args))
     out = metrics.compare(run_a, run_b, args.onset_threshold, args.kf_fraction)
     result = {
         'baseline': dict(_single_result(run_a, args)),

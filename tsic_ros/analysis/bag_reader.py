@@ -2,30 +2,38 @@
 
 Reads what :mod:`tsic_ros.analysis.bag_writer` writes and what `ros2 bag record -s mcap`
 writes (also with `--compression-mode file`, `.mcap.zstd`), one message at a time, in file
-order, with the mcap library's non-seeking reader: files without a summary and files cut
-short by a crash are read up to the last complete chunk, then reading stops cleanly and the
-file is listed in :attr:`BagReader.truncated`.
+order. The records are split here with struct, a message in one call; the mcap library
+reads the Schema and Channel records and the summary (its streaming reader builds an object
+per message and per message-index entry, which took longer than decoding). Files without a
+summary and files cut short by a crash are read up to the last complete chunk, then
+reading stops cleanly and the file is listed in :attr:`BagReader.truncated`.
 
-Messages are decoded with mcap_ros2's CDR decoder from the schema stored in the file; it
-needs no ROS environment and is the faster on this project's mix of topics (measured, CPU
-time: WrenchStamped 42k/s vs 21k/s with rclpy's deserialize_message, JointState 24k/s vs
-30k/s; a 60 s, 300k-message run loads in 12.5 s vs 16.1 s). `decoder='rclpy'` gives the
-generated message classes instead, `raw=True` the serialized bytes (~80k msgs/s).
+Decoding (`decoder=`): 'fast' (default) reads WrenchStamped and JointState with
+:mod:`tsic_ros.analysis.cdr` (struct-based, one layout per topic) and every other type, or
+a schema that is not the standard definition, with mcap_ros2's decoder from the schema
+stored in the file; 'mcap_ros2' uses mcap_ros2 for every type (no ROS environment needed),
+'rclpy' the generated message classes; `raw=True` gives the serialized bytes.
 
 Bad inputs raise :class:`~tsic_ros.exceptions.BagError` with a one-line message that names
 the file. Times are integers in nanoseconds.
 """
 
+import io
 import math
 import os
 import re
 import struct
+from array import array
 from collections import namedtuple
 
 import yaml
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError, RecordLengthLimitExceeded
-from mcap.reader import NonSeekingReader, SeekingReader
+from mcap.opcode import Opcode
+from mcap.reader import SeekingReader
+from mcap.records import Channel, Schema
 
+from tsic_ros.analysis import cdr
 from tsic_ros.exceptions import BagError
 
 MCAP_MAGIC = b'\x89MCAP0\r\n'
@@ -35,6 +43,19 @@ BagMessage = namedtuple('BagMessage', ['topic', 'log_time_ns', 'message'])
 BagMessage.__doc__ = 'One message: topic name, log (receive) time in ns, decoded or raw msg.'
 
 _SPLIT_INDEX = re.compile(r'_(\d+)\.mcap(?:\.zstd)?$')
+
+# A record inside a chunk: opcode, content length; a Message record's content starts with
+# channel id, sequence, log time, publish time (22 bytes), then the serialized message.
+_RECORD = struct.Struct('<BQ')
+_RECORD_HEAD = struct.Struct('<BQH')  # and a Message record's channel id
+_MESSAGE_HEAD = 22
+# From 8 bytes before a Message record's content: its length and log time.
+_MESSAGE_AT = struct.Struct('<Q6xQ')
+# Chunk: message start and end time, uncompressed size and CRC, compression's length.
+_CHUNK = struct.Struct('<QQQII')
+_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_FOOTER = (int(op) for op in (
+    Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE, Opcode.CHUNK, Opcode.FOOTER))
+DECODERS = ('fast', 'mcap_ros2', 'rclpy')
 
 
 def _decode_errors():
@@ -71,7 +92,7 @@ class _RclpyDecoders:
         self._import = importlib.import_module
         self._deserialize = deserialize_message
 
-    def decoder_for(self, schema):
+    def decoder_for(self, schema, message_encoding):
         package, _, name = schema.name.split('/')
         cls = getattr(self._import(f'{package}.msg'), name)
         deserialize = self._deserialize
@@ -81,28 +102,55 @@ class _RclpyDecoders:
 class _McapRos2Decoders:
     """Decode with mcap_ros2's dynamic decoder from the schema text."""
 
-    def __init__(self):
+    def decoder_for(self, schema, message_encoding):
         from mcap_ros2.decoder import DecoderFactory
-        self._factory_class = DecoderFactory
-
-    def decoder_for(self, schema):
         # A new factory per type: factories cache by schema id, and ids restart in each file.
-        decoder = self._factory_class().decoder_for('cdr', schema)
+        decoder = DecoderFactory().decoder_for('cdr', schema)
         if decoder is None:
             raise BagError(f'no ros2msg schema for {schema.name!r}')
         return decoder
+
+
+class _FastDecoders(_McapRos2Decoders):
+    """:mod:`cdr`'s decoder where it applies (one per topic: it keeps the topic's layout),
+    mcap_ros2's elsewhere."""
+
+    def decoder_for(self, schema, message_encoding):
+        fast = cdr.decoder_for(schema.name, schema.encoding, schema.data, message_encoding)
+        if fast is None:
+            return super().decoder_for(schema, message_encoding)
+        other = _lazy(lambda: super(_FastDecoders, self).decoder_for(schema, message_encoding))
+
+        def decode(data):
+            try:
+                return fast.decode(data)
+            except cdr.NotPlainCdr:
+                return other(data)
+        return decode
+
+
+def _lazy(make):
+    """A decode function made by make() at its first call (most are never called)."""
+    decode = None
+
+    def call(data):
+        nonlocal decode
+        if decode is None:
+            decode = make()
+        return decode(data)
+    return call
 
 
 class BagReader:
     """A rosbag2 bag directory or a single .mcap file, read as a stream.
 
     :param path: bag directory (with or without metadata.yaml) or .mcap / .mcap.zstd file.
-    :param decoder: 'mcap_ros2' (default) or 'rclpy'.
+    :param decoder: 'fast' (default), 'mcap_ros2' or 'rclpy' (see the module doc).
     """
 
-    def __init__(self, path, decoder='mcap_ros2'):
+    def __init__(self, path, decoder='fast'):
         self.path = os.fspath(path)
-        if decoder not in ('mcap_ros2', 'rclpy'):
+        if decoder not in DECODERS:
             raise BagError(f'unknown decoder {decoder!r}')
         self._decoder_name = decoder
         self.metadata = None
@@ -209,29 +257,71 @@ class BagReader:
             topics are still counted in :attr:`counts`.
         :param raw: yield the serialized bytes instead of decoded messages.
         """
-        wanted = None if topics is None else frozenset(topics)
-        self.counts = {}
-        self.types = {}
-        self.truncated = []
         factory = None
         if not raw:
-            factory = _RclpyDecoders() if self._decoder_name == 'rclpy' else _McapRos2Decoders()
-        decoders_by_type = {}
-        counts = self.counts
+            factory = {'rclpy': _RclpyDecoders, 'mcap_ros2': _McapRos2Decoders,
+                       'fast': _FastDecoders}[self._decoder_name]()
+        decoders = {}  # (topic, type): decoder, across files
+
+        def prepare(topic, schema, channel, file):
+            if factory is None:
+                return topic, None, file
+            key = (topic, schema.name if schema is not None else '')
+            decode = decoders.get(key)
+            if decode is None:
+                decode = decoders[key] = self.decoder(factory, schema, channel, file)
+            return topic, decode, file
+
+        for (topic, decode, file), log_time, data in self.serialized(topics, prepare):
+            if decode is None:
+                yield BagMessage(topic, log_time, data)
+                continue
+            try:
+                message = decode(data)
+            except Exception as err:  # a decoder error names no file: add it
+                raise _decode_error(file, topic, err) from None
+            yield BagMessage(topic, log_time, message)
+
+    def serialized(self, topics, prepare):
+        """Yield (info, log_time_ns, data) of the messages of `topics` (None = all) in file
+        order; info is what prepare(topic, schema, channel, file) returned for the channel.
+        """
+        for block, batches in self.batches(topics, prepare):
+            if len(batches) == 1:
+                info, starts = batches[0]
+                in_order = ((start, info) for start in starts)
+            else:  # interleaved channels: back to file order
+                in_order = sorted((start, info) for info, starts in batches for start in starts)
+            for start, info in in_order:
+                length, log_time = _MESSAGE_AT.unpack_from(block, start - 8)
+                yield info, log_time, block[start + _MESSAGE_HEAD:start + length]
+
+    def batches(self, topics, prepare):
+        """Yield (block, [(info, starts), ...]) per block of records of the files.
+
+        A block is the uncompressed records of a chunk (or one record outside chunks); per
+        channel of `topics` (None = all) with messages in it: info = prepare(topic, schema,
+        channel, file) (called once per channel and file) and the offsets in the block where
+        its Message records' contents start, in file order. Every message is counted in
+        :attr:`counts`; :attr:`types` gets each topic's type.
+        """
+        wanted = None if topics is None else frozenset(topics)
+        self.counts = counts = {}
+        self.types = {}
+        self.truncated = []
         for file in self.files:
             raw_file, stream = self._open_stream(file)
             size = os.fstat(raw_file.fileno()).st_size
             # No record is longer than its file: a longer length field is where a cut-off
             # file ends (or corruption), not a record to allocate memory for.
             limit = None if stream is not raw_file else size
-            # per channel id (ids are per file): (topic, decoder or None, wanted)
-            channel_info = {}
+            schemas, channels = {}, {}
+            seen = {}  # channel id (ids are per file) -> (topic, wanted, info)
             try:
-                iterator = NonSeekingReader(stream, record_size_limit=limit).iter_messages(
-                    log_time_order=False)
+                blocks = _record_blocks(stream, limit, file)
                 while True:
                     try:
-                        schema, channel, record = next(iterator)
+                        block = next(blocks)
                     except StopIteration:
                         break
                     except _ERRORS as err:
@@ -242,42 +332,81 @@ class BagReader:
                         raise BagError(f'{file}: corrupt MCAP data near byte '
                                        f'{raw_file.tell()} ({err.__class__.__name__})') \
                             from None
-                    info = channel_info.get(record.channel_id)
-                    if info is None:
-                        topic = channel.topic
-                        type_name = schema.name if schema is not None else ''
-                        self.types.setdefault(topic, type_name)
-                        use = wanted is None or topic in wanted
-                        decode = None
-                        if use and not raw:
-                            if schema is None:
-                                raise BagError(f'{file}: topic {topic} has no schema')
-                            decode = decoders_by_type.get(type_name)
-                            if decode is None:
-                                decode = self._decoder(factory, schema, file)
-                                decoders_by_type[type_name] = decode
-                        info = (topic, decode, use)
-                        channel_info[record.channel_id] = info
-                    topic, decode, use = info
-                    counts[topic] = counts.get(topic, 0) + 1
-                    if not use:
-                        continue
-                    if decode is None:
-                        yield BagMessage(topic, record.log_time, record.data)
-                    else:
-                        try:
-                            message = decode(record.data)
-                        except Exception as err:  # a decoder error names no file: add it
-                            raise BagError(f'{file}: cannot decode a {topic} message '
-                                           f'({err.__class__.__name__})') from None
-                        yield BagMessage(topic, record.log_time, message)
+                    # The records of the block, mostly messages: one struct call each.
+                    starts_by_id = {}
+                    end = len(block)
+                    pos = 0
+                    while pos < end:
+                        if pos + _RECORD_HEAD.size <= end:
+                            opcode, length, channel_id = _RECORD_HEAD.unpack_from(block, pos)
+                        elif pos + _RECORD.size <= end:  # too short for a message
+                            opcode, length = _RECORD.unpack_from(block, pos)
+                        else:
+                            raise self._corrupt_block(file, raw_file)
+                        start = pos + _RECORD.size
+                        pos = start + length
+                        if opcode == _OP_MESSAGE and length >= _MESSAGE_HEAD and pos <= end:
+                            try:
+                                starts_by_id[channel_id].append(start)
+                            except KeyError:  # the channel's first message in the block
+                                if channel_id not in seen:
+                                    self._first_message(channel_id, schemas, channels, seen,
+                                                        wanted, prepare, file)
+                                starts_by_id[channel_id] = [start]
+                        elif pos > end or opcode == _OP_MESSAGE:
+                            raise self._corrupt_block(file, raw_file)
+                        elif opcode == _OP_SCHEMA or opcode == _OP_CHANNEL:
+                            try:
+                                content = ReadDataStream(io.BytesIO(block[start:pos]))
+                                if opcode == _OP_SCHEMA:
+                                    record = Schema.read(content)
+                                    schemas[record.id] = record
+                                else:
+                                    record = Channel.read(content)
+                                    channels[record.id] = record
+                            except _ERRORS:
+                                raise self._corrupt_block(file, raw_file) from None
+                    batches = []
+                    for channel_id, starts in starts_by_id.items():
+                        topic, use, info = seen[channel_id]
+                        counts[topic] += len(starts)
+                        if use:
+                            batches.append((info, starts))
+                    if batches:
+                        yield block, batches
             finally:
                 raw_file.close()
 
+    def _first_message(self, channel_id, schemas, channels, seen, wanted, prepare, file):
+        """Note a channel's (topic, wanted, info) in `seen` at its first message in `file`."""
+        channel = channels.get(channel_id)
+        if channel is None:
+            raise BagError(f'{file}: a message on channel {channel_id}, which the file does '
+                           'not define')
+        topic = channel.topic
+        schema = None
+        if channel.schema_id != 0:
+            schema = schemas.get(channel.schema_id)
+            if schema is None:
+                raise BagError(f'{file}: topic {topic} names schema {channel.schema_id}, '
+                               'which the file does not define')
+        self.types.setdefault(topic, schema.name if schema is not None else '')
+        self.counts.setdefault(topic, 0)
+        use = wanted is None or topic in wanted
+        info = prepare(topic, schema, channel, file) if use else None
+        seen[channel_id] = (topic, use, info)
+
     @staticmethod
-    def _decoder(factory, schema, file):
+    def _corrupt_block(file, raw_file):
+        return BagError(f'{file}: corrupt MCAP record before byte {raw_file.tell()}')
+
+    @staticmethod
+    def decoder(factory, schema, channel, file):
+        """The decode function of `factory` for a channel; BagError if there is none."""
+        if schema is None:
+            raise BagError(f'{file}: topic {channel.topic} has no schema')
         try:
-            return factory.decoder_for(schema)
+            return factory.decoder_for(schema, channel.message_encoding)
         except BagError:
             raise
         except Exception as err:  # unknown type, unparsable schema: say which
@@ -288,7 +417,69 @@ class BagReader:
         return self.messages()
 
 
-def read_messages(path, topics=None, raw=False, decoder='mcap_ros2'):
+def _read_exact(stream, size):
+    data = stream.read(size)
+    while len(data) < size:  # a decompressing stream may return less than asked for
+        more = stream.read(size - len(data))
+        if not more:
+            raise EOFError(f'{size} bytes wanted, {len(data)} left')
+        data += more
+    return data
+
+
+def _record_blocks(stream, limit, file):
+    """Yield bytes that hold whole MCAP records: the uncompressed records of each chunk, and
+    each Schema, Channel and Message record outside chunks; the other records are skipped.
+
+    Raises EOFError where the stream ends inside a record, RecordLengthLimitExceeded for a
+    record longer than `limit` bytes.
+    """
+    if _read_exact(stream, len(MCAP_MAGIC)) != MCAP_MAGIC:
+        raise McapError('no MCAP magic at the start')
+    while True:
+        head = _read_exact(stream, 9)
+        opcode, length = _RECORD.unpack(head)
+        if limit is not None and length > limit:
+            raise RecordLengthLimitExceeded(opcode, length, limit)
+        content = _read_exact(stream, length)
+        if opcode == _OP_CHUNK:
+            yield _chunk_records(content, file)
+        elif opcode in (_OP_MESSAGE, _OP_SCHEMA, _OP_CHANNEL):
+            yield head + content
+        elif opcode == _OP_FOOTER:
+            _read_exact(stream, len(MCAP_MAGIC))
+            return
+
+
+def _chunk_records(content, file):
+    """The uncompressed records of a Chunk record's content."""
+    compression_length = _CHUNK.unpack_from(content)[-1]
+    offset = _CHUNK.size + compression_length
+    compression = content[_CHUNK.size:offset].decode('utf-8')
+    records_length, = struct.unpack_from('<Q', content, offset)
+    offset += 8
+    if offset + records_length > len(content):
+        raise McapError('chunk records run past the chunk')
+    records = memoryview(content)[offset:offset + records_length]
+    if compression == 'zstd':
+        import zstandard
+        uncompressed_size = _CHUNK.unpack_from(content)[2]
+        return zstandard.decompress(records, uncompressed_size)
+    if compression == 'lz4':
+        import lz4.frame
+        return lz4.frame.decompress(records)
+    if compression == '':
+        return bytes(records)
+    raise BagError(f'{file}: unsupported chunk compression {compression!r}')
+
+
+def _decode_error(file, topic, err):
+    # cdr's messages are one line and say what is wrong; other decoders' may not be.
+    detail = f': {err}' if isinstance(err, cdr.CdrError) else ''
+    return BagError(f'{file}: cannot decode a {topic} message ({err.__class__.__name__}{detail})')
+
+
+def read_messages(path, topics=None, raw=False, decoder='fast'):
     """Yield (topic, log_time_ns, message) of a bag directory or .mcap file (see BagReader)."""
     return BagReader(path, decoder=decoder).messages(topics=topics, raw=raw)
 
@@ -330,58 +521,122 @@ class Run(dict):
 
 
 class _Accumulator:
-    """Scalars of one series, appended per message into array('d') / array('q')."""
+    """Scalars of one series, appended into array('d') / array('q'): per decoded message
+    (:meth:`add`), per message read by cdr (:meth:`add_items`) or per many (:meth:`add_rows`).
 
-    def __init__(self, kind):
-        from array import array
-        self._array = array
+    :param fields: names of the fields to keep (None = all).
+    """
+
+    def __init__(self, kind, fields=None):
         self.kind = kind
         self.t = array('q')
         self.fields = {}
+        self._keep = None if fields is None else frozenset(fields)
         self._names = None
         self._appenders = None
+        # The plan for the current cdr layout: (array, append, item index) of the fields it
+        # has, (array, append) of those it lacks (NaN).
+        self._layout = None
+        self._present = self._missing = ()
 
     def _field(self, name):
+        """The array of field `name`, or None if it is not kept."""
         arr = self.fields.get(name)
         if arr is None:
+            if self._keep is not None and name not in self._keep:
+                return None
             # A label first seen mid-run: earlier samples did not have it.
-            arr = self._array('d', [math.nan]) * len(self.t)
+            arr = array('d', [math.nan]) * len(self.t)
             self.fields[name] = arr
+            self._layout = None  # plans made before do not know this field
         return arr
 
     def add(self, stamp_ns, msg):
+        """A decoded message (mcap_ros2, rclpy or cdr namedtuples)."""
         n = len(self.t)
         if self.kind == 'wrench':
-            self._field('tau_nm').append(msg.wrench.torque.z)
+            self._append('tau_nm', msg.wrench.torque.z)
         elif self.kind == 'joint':
             for name in ('position', 'velocity', 'effort'):
                 values = getattr(msg, name)
-                self._field(name).append(values[0] if len(values) else math.nan)
+                self._append(name, values[0] if len(values) else math.nan)
         else:
             names = msg.name
             values = msg.position
             if names != self._names:
                 self._names = list(names)
-                self._appenders = [self._field(k).append for k in self._names]
-            if len(values) == len(self._appenders):
-                for append, value in zip(self._appenders, values):
-                    append(value)
-            else:
-                for name, value in zip(self._names, values):
-                    self._field(name).append(value)
-            for arr in self.fields.values():
-                if len(arr) <= n:  # a label this message lacks
-                    arr.append(math.nan)
+                self._appenders = [self._field(k) for k in self._names]
+            for arr, value in zip(self._appenders, values):
+                if arr is not None:
+                    arr.append(value)
+        for arr in self.fields.values():
+            if len(arr) <= n:  # a label this message lacks
+                arr.append(math.nan)
         self.t.append(stamp_ns)
+
+    def _append(self, name, value):
+        arr = self._field(name)
+        if arr is not None:
+            arr.append(value)
+
+    def add_items(self, stamp_ns, layout, items):
+        """A message read by :mod:`cdr`: its layout and struct items."""
+        if layout is not self._layout:
+            self._plan(layout)
+        for _, append, index in self._present:
+            append(items[index])
+        for _, append in self._missing:
+            append(math.nan)
+        self.t.append(stamp_ns)
+
+    def add_rows(self, stamps_ns, layout, rows):
+        """Messages of one cdr layout at once: their stamps and (n, size) uint8 rows."""
+        import numpy as np
+        if layout is not self._layout:
+            self._plan(layout)
+        # array.frombytes takes a buffer of bytes: the numpy arrays viewed as uint8.
+        for arr, _, index in self._present:
+            arr.frombytes(layout.column(rows, index).view(np.uint8))
+        if self._missing:
+            nan = np.full(len(stamps_ns), math.nan)
+            for arr, _ in self._missing:
+                arr.frombytes(nan.view(np.uint8))
+        self.t.frombytes(np.ascontiguousarray(stamps_ns, dtype=np.int64).view(np.uint8))
+
+    def _plan(self, layout):
+        fields = layout.fields
+        sources = {}  # field name -> item index, None where the layout has no value
+        if self.kind == 'wrench':
+            sources['tau_nm'] = fields['torque'][0] + 2
+        elif self.kind == 'joint':
+            for name in ('position', 'velocity', 'effort'):
+                sources[name] = fields[name][0] if name in fields else None
+        else:
+            start, stop = fields.get('position', (0, 0))
+            for i, name in enumerate(layout.names):
+                sources.setdefault(name, start + i if i < stop - start else None)
+        present = []
+        for name, index in sources.items():
+            arr = self._field(name)
+            if arr is not None and index is not None:
+                present.append((arr, arr.append, index))
+        self._present = tuple(present)
+        self._missing = tuple((arr, arr.append) for name, arr in self.fields.items()
+                              if sources.get(name) is None)
+        self._layout = layout
 
     def arrays(self):
         import numpy as np
-        t = np.frombuffer(self.t, dtype=np.int64).copy() if len(self.t) else \
+        # Views of the arrays' buffers (no copy); reordered only if stamps go back in time.
+        t = np.frombuffer(self.t, dtype=np.int64) if len(self.t) else \
             np.empty(0, dtype=np.int64)
-        order = np.argsort(t, kind='stable')
-        out = {'t_ns': t[order]}
+        out = {'t_ns': t}
         for name, arr in self.fields.items():
-            out[name] = np.asarray(arr, dtype=float)[order]
+            out[name] = np.frombuffer(arr, dtype=float) if len(arr) else np.empty(0)
+        if t.size > 1 and not np.all(t[1:] >= t[:-1]):
+            order = np.argsort(t, kind='stable')
+            for name in out:
+                out[name] = out[name][order]
         return out
 
 
@@ -391,17 +646,86 @@ def _stamp_ns(msg, log_time_ns):
     return ns if ns else log_time_ns
 
 
+# Fewer messages of a channel in a block are read one by one.
+_MIN_ROWS = 16
+
+
+def _row_dtype(size):
+    """A Message record from 8 bytes before its content, with `size` bytes of message."""
+    import numpy as np
+    return np.dtype([('length', '<u8'), ('channel_id', '<u2'), ('sequence', '<u4'),
+                     ('log_time', '<u8'), ('publish_time', '<u8'), ('data', 'u1', (size,))])
+
+
+def _read_rows(acc, fast, block, starts):
+    """Add the messages at `starts` at once if they all have the decoder's layout.
+
+    :returns: (first, last) log time, or None (nothing added) if a message does not fit.
+    """
+    import numpy as np
+    layout = fast.layout
+    if layout is None:
+        length, _ = _MESSAGE_AT.unpack_from(block, starts[0] - 8)
+        try:
+            layout, _ = fast.read(block[starts[0] + _MESSAGE_HEAD:starts[0] + length])
+        except cdr.CdrError:
+            return None  # reported by _read_each
+    dtype = _row_dtype(layout.size)
+    joined = b''.join([block[start - 8:start - 8 + dtype.itemsize] for start in starts])
+    if len(joined) != dtype.itemsize * len(starts):  # the block ends in the last message
+        return None
+    table = np.frombuffer(joined, dtype=dtype)
+    rows = table['data']
+    if not (np.all(table['length'] >= _MESSAGE_HEAD + layout.size)
+            and np.all(layout.match_rows(rows))):
+        return None
+    log_times = table['log_time'].astype(np.int64)
+    stamps = layout.stamps(rows)
+    acc.add_rows(np.where(stamps != 0, stamps, log_times), layout, rows)
+    return int(log_times.min()), int(log_times.max())
+
+
+def _read_each(acc, fast, decode, block, starts, topic, file):
+    """Add the messages at `starts` one by one; returns their (first, last) log time."""
+    first, last = math.inf, -math.inf
+    for start in starts:
+        length, log_time = _MESSAGE_AT.unpack_from(block, start - 8)
+        data = block[start + _MESSAGE_HEAD:start + length]
+        items = None
+        if fast is not None:
+            try:
+                layout, items = fast.read(data)
+            except cdr.NotPlainCdr:
+                pass  # for the other decoder
+            except cdr.CdrError as err:
+                raise _decode_error(file, topic, err) from None
+        if items is not None:
+            stamp = items[cdr.STAMP_SEC] * 1_000_000_000 + items[cdr.STAMP_NANOSEC]
+            acc.add_items(stamp or log_time, layout, items)
+        else:
+            try:
+                msg = decode(data)
+            except Exception as err:  # a decoder error names no file: add it
+                raise _decode_error(file, topic, err) from None
+            acc.add(_stamp_ns(msg, log_time), msg)
+        first = min(first, log_time)
+        last = max(last, log_time)
+    return first, last
+
+
 # What the metrics and figures use; /joint_states repeats controller_state's angle, and
 # skipping its decoding saves a fifth of the reading time.
 DEFAULT_SERIES = ('controller_state', 'ground_truth', 'torque_sensor', 'external_torque')
 
 
-def load_run(path, require=(TOPIC_CONTROLLER_STATE,), decoder='mcap_ros2',
-             series=DEFAULT_SERIES):
+def load_run(path, require=(TOPIC_CONTROLLER_STATE,), decoder='fast',
+             series=DEFAULT_SERIES, fields=None):
     """Read the tsic_ros series of a bag in one streaming pass (only scalars are kept).
 
     :param require: topics that must have messages, else BagError.
     :param series: names of :data:`SERIES` to keep (the others are only counted).
+    :param fields: {series name: names of the fields to keep}; a series not in it keeps
+        every field (default: all). `t_ns` is always kept.
     :returns: :class:`Run`.
     :raises BagError: bad path, not MCAP, corrupt, empty bag, required topics missing.
     """
@@ -412,14 +736,43 @@ def load_run(path, require=(TOPIC_CONTROLLER_STATE,), decoder='mcap_ros2',
         if missing:
             raise BagError(f'{path}: bag has no {", ".join(missing)} topic '
                            f'(topics: {", ".join(sorted(known)) or "none"})')
-    by_topic = {SERIES[name][0]: (name, _Accumulator(SERIES[name][1])) for name in series}
-    log_start = log_end = None
-    for topic, log_time, msg in reader.messages(topics=by_topic):
-        by_topic[topic][1].add(_stamp_ns(msg, log_time), msg)
-        if log_start is None or log_time < log_start:
-            log_start = log_time
-        if log_end is None or log_time > log_end:
-            log_end = log_time
+    fields = fields or {}
+    by_topic = {SERIES[name][0]: (name, _Accumulator(SERIES[name][1], fields.get(name)))
+                for name in series}
+    factory = None
+    decoders = {}  # (topic, type): (cdr decoder, other decoder), across files
+
+    def other_decoder(schema, channel, file):
+        nonlocal factory
+        if factory is None:
+            factory = _RclpyDecoders() if decoder == 'rclpy' else _McapRos2Decoders()
+        return reader.decoder(factory, schema, channel, file)
+
+    def prepare(topic, schema, channel, file):
+        key = (topic, schema.name if schema is not None else '')
+        found = decoders.get(key)
+        if found is None:
+            fast = None
+            if decoder == 'fast' and schema is not None:
+                fast = cdr.decoder_for(schema.name, schema.encoding, schema.data,
+                                       channel.message_encoding)
+            if fast is None:
+                decode = other_decoder(schema, channel, file)
+            else:  # the other decoder only for messages that cdr does not read
+                decode = _lazy(lambda: other_decoder(schema, channel, file))
+            found = decoders[key] = (fast, decode)
+        return (by_topic[topic][1],) + found + (topic, file)
+
+    log_start, log_end = math.inf, -math.inf
+    for block, batches in reader.batches(by_topic, prepare):
+        for (acc, fast, decode, topic, file), starts in batches:
+            span = None
+            if fast is not None and len(starts) >= _MIN_ROWS:
+                span = _read_rows(acc, fast, block, starts)
+            if span is None:
+                span = _read_each(acc, fast, decode, block, starts, topic, file)
+            log_start = min(log_start, span[0])
+            log_end = max(log_end, span[1])
     total = sum(reader.counts.values())
     if total == 0:
         raise BagError(f'{path}: empty bag (no messages)')
@@ -435,6 +788,6 @@ def load_run(path, require=(TOPIC_CONTROLLER_STATE,), decoder='mcap_ros2',
     run.counts = dict(reader.counts)
     run.message_count = total
     run.truncated = list(reader.truncated)
-    run.log_start_ns = log_start
-    run.log_end_ns = log_end
+    run.log_start_ns = log_start if log_end >= log_start else None
+    run.log_end_ns = log_end if log_end >= log_start else None
     return run

@@ -21,6 +21,19 @@ DEFAULT_ONSET_THRESHOLD_NM = 0.5
 DEFAULT_KF_FRACTION = 0.5
 DEFAULT_RATIO = 75.8
 
+# The fields of each series that run_metrics and compare read (besides t_ns): what a
+# reader needs to keep of a long run (load_run(fields=RUN_FIELDS)).
+RUN_FIELDS = {
+    'controller_state': ('theta_cmd_rad', 'theta_l_rad', 'Kf', 'tau_ext_nm'),
+    'torque_sensor': ('tau_nm',),
+    'external_torque': ('tau_nm',),
+    'ground_truth': ('tau_contact_nm',),
+    'joint_states': (),
+}
+
+# match_by_stamp works through this many samples at a time (bounds its temporaries).
+_MATCH_BLOCK = 1 << 18
+
 
 def _arr(x):
     return np.asarray(x, dtype=float)
@@ -63,6 +76,10 @@ def transmission_error(theta_m, theta_l, ratio=DEFAULT_RATIO):
     return _arr(theta_m) / float(ratio) - _arr(theta_l)
 
 
+def _is_sorted(x):
+    return x.size < 2 or bool(np.all(x[1:] >= x[:-1]))
+
+
 def match_by_stamp(ta_ns, a, tb_ns, b, tolerance_ns=None):
     """Pair samples of two series by stamp: for each b sample, the a sample nearest in time.
 
@@ -71,23 +88,37 @@ def match_by_stamp(ta_ns, a, tb_ns, b, tolerance_ns=None):
 
     :returns: (t_ns, a_matched, b_matched) arrays.
     """
+    parts = list(_match_parts(ta_ns, a, tb_ns, b, tolerance_ns))
+    if not parts:
+        empty = np.empty(0)
+        return np.empty(0, dtype=np.int64), empty, empty
+    return tuple(np.concatenate(columns) for columns in zip(*parts))
+
+
+def _match_parts(ta_ns, a, tb_ns, b, tolerance_ns=None):
+    """match_by_stamp's (t_ns, a_matched, b_matched), yielded for one block of b at a time
+    (the pairing is elementwise: the same result with temporaries of one block's size)."""
     ta = np.asarray(ta_ns, dtype=np.int64)
     tb = np.asarray(tb_ns, dtype=np.int64)
     a = _arr(a)
     b = _arr(b)
     if ta.size == 0 or tb.size == 0:
-        empty = np.empty(0)
-        return np.empty(0, dtype=np.int64), empty, empty
-    order = np.argsort(ta, kind='stable')
-    ta, a = ta[order], a[order]
+        return
+    if not _is_sorted(ta):  # (sorting a sorted series would change nothing but memory)
+        order = np.argsort(ta, kind='stable')
+        ta, a = ta[order], a[order]
     if tolerance_ns is None:
-        tolerance_ns = int(np.median(np.diff(np.sort(tb))) // 2) if tb.size > 1 else 0
-    idx = np.searchsorted(ta, tb)
-    lo = np.clip(idx - 1, 0, ta.size - 1)
-    hi = np.clip(idx, 0, ta.size - 1)
-    nearest = np.where(np.abs(ta[lo] - tb) <= np.abs(ta[hi] - tb), lo, hi)
-    keep = np.abs(ta[nearest] - tb) <= tolerance_ns
-    return tb[keep], a[nearest[keep]], b[keep]
+        tb_sorted = tb if _is_sorted(tb) else np.sort(tb)
+        tolerance_ns = int(np.median(np.diff(tb_sorted)) // 2) if tb.size > 1 else 0
+    for start in range(0, tb.size, _MATCH_BLOCK):
+        part = slice(start, start + _MATCH_BLOCK)
+        t = tb[part]
+        idx = np.searchsorted(ta, t)
+        lo = np.clip(idx - 1, 0, ta.size - 1)
+        hi = np.clip(idx, 0, ta.size - 1)
+        nearest = np.where(np.abs(ta[lo] - t) <= np.abs(ta[hi] - t), lo, hi)
+        keep = np.abs(ta[nearest] - t) <= tolerance_ns
+        yield t[keep], a[nearest[keep]], b[part][keep]
 
 
 def first_time_above(t, x, threshold):
@@ -240,9 +271,14 @@ def run_metrics(run, onset_threshold=DEFAULT_ONSET_THRESHOLD_NM,
     out['estimation_error_rmse_nm'] = None
     out['estimation_matched_samples'] = 0
     if est is not None and 'tau_nm' in sensor:
-        _, e, s = match_by_stamp(est_t_ns, est, sensor['t_ns'], sensor['tau_nm'])
-        out['estimation_matched_samples'] = int(e.size)
-        out['estimation_error_rmse_nm'] = rmse(e - s) if e.size else None
+        # match_by_stamp's e - s, one block at a time (a long run's largest temporaries)
+        parts = [e - s for _, e, s in _match_parts(est_t_ns, est, sensor['t_ns'],
+                                                    sensor['tau_nm'])]
+        error = np.concatenate(parts) if parts else np.empty(0)
+        del parts
+        out['estimation_matched_samples'] = int(error.size)
+        out['estimation_error_rmse_nm'] = rmse(error) if error.size else None
+        del error
 
     onset, source = contact_onset(
         _series_t(sensor, t0) if 'tau_nm' in sensor else None, sensor.get('tau_nm'),
