@@ -23,6 +23,7 @@ from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from tsic_ros.analysis.bag_reader import BagReader
+from tsic_ros.nodes.inprocess import wait_for
 
 BIN = Path(sys.executable).parent
 RECORDER = BIN / 'tsic-recorder'
@@ -42,15 +43,6 @@ TOPICS = {
 
 # `make setup` installs the console commands; their absence is a failure, not a skip.
 assert RECORDER.exists(), f'{RECORDER} is missing: run make setup'
-
-
-def wait_for(condition, timeout_s, what):
-    """Poll `condition` until true; fail naming `what` after `timeout_s`."""
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            raise AssertionError(f'timed out after {timeout_s} s waiting for {what}')
-        time.sleep(0.02)
 
 
 @pytest.fixture(scope='module')

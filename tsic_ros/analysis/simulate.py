@@ -17,11 +17,15 @@ SIGNALS = ('t_s', 'theta_cmd_rad', 'theta_l_rad', 'theta_m_rad', 'tau_m_nm', 'ta
            'tau_ext_true_nm', 'tau_contact_nm', 'ate_rad')
 
 
-def simulate(ctrl_params, plant_params, scenario, trajectory, duration_s, decimate=1):
+def simulate(ctrl_params, plant_params, scenario, trajectory, duration_s, decimate=1,
+             retunes=()):
     """Run the loop for `duration_s` and return {signal: numpy array} for `SIGNALS`.
 
     :param trajectory: any object with `sample(t) -> (pos, vel, acc)` in rad, rad/s, rad/s²
     :param decimate: keep every `decimate`-th period in the record
+    :param retunes: (t_s, ControllerParams) pairs: from the first period at or after t_s
+        the controller runs with those parameters, switched live as the node does
+    :raises ConfigError: if a retune changes a structural parameter
     """
     import numpy as np
 
@@ -35,8 +39,11 @@ def simulate(ctrl_params, plant_params, scenario, trajectory, duration_s, decima
     columns = [rec[name].append for name in SIGNALS]
     steps = int(round(duration_s / ts))
     sample = trajectory.sample
+    pending = sorted(retunes, key=lambda item: item[0])
     for k in range(steps):
         t = k * ts
+        while pending and pending[0][0] <= t:
+            ctrl.retune(pending.pop(0)[1])
         theta_m = plant.motor_counts() * rad_m
         theta_l = plant.load_counts() * rad_l
         p_cmd, v_cmd, a_cmd = sample(t)

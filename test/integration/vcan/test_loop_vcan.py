@@ -33,11 +33,9 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from tsic_ros.analysis.simulate import simulate
 from tsic_ros.control.command import CommandSource, trajectory_from_points
-from tsic_ros.control.joint_controller import JointController
 from tsic_ros.control.params import ControllerParams
 from tsic_ros.control.trajectory import point_to_point
 from tsic_ros.nodes.messages import time_msg
-from tsic_ros.plant.actuator import Actuator
 from tsic_ros.plant.params import PlantParams, Scenario
 from tsic_ros.validation import build_dataclass
 
@@ -246,34 +244,38 @@ def controller_config():
         return yaml.safe_load(stream)['controller']['ros__parameters']['control']
 
 
-def offline_replay(loop, until_s):
-    """The loop's commands at the same loop times, run offline: [(loop time, |sensor|)]."""
-    base = build_dataclass(ControllerParams, dict(controller_config(), ts_s=TS_S), 'control')
-    plant_params = PlantParams()
-    plant = Actuator(plant_params, Scenario(wall=True, wall_angle_rad=WALL_RAD), TS_S)
-    ctrl = JointController(base)
-    rad_m = 2.0 * np.pi / plant_params.counts_per_rev_m
-    rad_l = 2.0 * np.pi / plant_params.counts_per_rev_l
-    ctrl.reset(plant.motor_counts() * rad_m, plant.load_counts() * rad_l)
-    command = CommandSource(plant.load_counts() * rad_l)
-    # Relative to the cycle grid: commands start half a period off it (see schedule()).
-    commands = [(start - loop.origin_s, points) for start, points in loop.sent]
-    switches = [(done - loop.origin_s, on) for _, done, on in loop.switches]
-    record = []
-    for k in range(int((until_s - loop.origin_s) / TS_S) + 1):
-        t = k * TS_S
-        while commands and commands[0][0] < t + TS_S:
-            start, points = commands.pop(0)
+class TimedCommands:
+    """The probe's commands as the loop follows them: each from its start, joined to the
+    command in force (it is always published while the joint rests, so when the loop took
+    it does not matter). Times relative to the replay's first period, s."""
+
+    def __init__(self, commands):
+        self._pending = list(commands)
+        self._source = CommandSource(0.0)
+
+    def sample(self, t_s):
+        while self._pending and self._pending[0][0] < t_s + TS_S:
+            start, points = self._pending.pop(0)
             times, pos, vel = zip(*points)
-            command.follow(trajectory_from_points(start, command.last, times, pos, vel))
-        while switches and switches[0][0] <= t:
-            on = switches.pop(0)[1]
-            ctrl.retune(base.replace(ate_compensation=on, ate_in_impedance=on))
-        p_cmd, v_cmd, a_cmd = command.sample(t)
-        plant.step(ctrl.step(plant.motor_counts() * rad_m, plant.load_counts() * rad_l,
-                             p_cmd, v_cmd, a_cmd))
-        record.append((t + loop.origin_s, abs(plant.sensor_torque_nm())))
-    return record
+            self._source.follow(trajectory_from_points(start, self._source.last, times, pos,
+                                                       vel))
+        return self._source.sample(t_s)
+
+
+def offline_replay(loop, until_s):
+    """The loop's commands and switches at the same loop times, run offline.
+
+    :returns: [(loop time s, |sensor| N·m)]; the replay starts at the first command's
+        origin (the joint at rest at 0 rad, as the plant starts), commands half a period
+        off its cycle grid (see schedule())
+    """
+    base = build_dataclass(ControllerParams, dict(controller_config(), ts_s=TS_S), 'control')
+    commands = TimedCommands((start - loop.origin_s, points) for start, points in loop.sent)
+    retunes = [(done - loop.origin_s, base.replace(ate_compensation=on, ate_in_impedance=on))
+               for _, done, on in loop.switches]
+    run = simulate(base, PlantParams(), Scenario(wall=True, wall_angle_rad=WALL_RAD),
+                   commands, until_s - loop.origin_s + TS_S, retunes=retunes)
+    return list(zip(run['t_s'] + loop.origin_s, np.abs(run['tau_sensor_nm'])))
 
 
 def peak_in(samples, t0, t1):

@@ -1,0 +1,37 @@
+"""The offline loop: live retunes land on the period they are due, as in the node."""
+
+import numpy as np
+import pytest
+
+from tsic_ros.analysis.simulate import simulate
+from tsic_ros.control.params import ControllerParams
+from tsic_ros.control.trajectory import point_to_point
+from tsic_ros.exceptions import ConfigError
+from tsic_ros.plant.params import PlantParams, Scenario
+
+BASE = ControllerParams(ts_s=1e-3)
+MOVE = point_to_point(0.05, 0.3, 0.0, 0.5)
+
+
+def run(ctrl=BASE, retunes=()):
+    return simulate(ctrl, PlantParams(), Scenario(), MOVE, 0.4, retunes=retunes)
+
+
+def test_retune_at_start_equals_starting_with_those_parameters():
+    soft = BASE.replace(kp=40.0, kd=12.0)
+    a, b = run(soft), run(retunes=[(0.0, soft)])
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+
+
+def test_retune_changes_the_run_from_its_time_on_only():
+    soft = BASE.replace(kp=40.0, kd=12.0)
+    plain, switched = run(), run(retunes=[(0.2, soft)])
+    before = plain['t_s'] < 0.2 - 1e-9
+    np.testing.assert_array_equal(plain['tau_m_nm'][before], switched['tau_m_nm'][before])
+    assert np.max(np.abs(plain['tau_m_nm'][~before] - switched['tau_m_nm'][~before])) > 1e-4
+
+
+def test_structural_retune_is_refused_naming_the_parameter():
+    with pytest.raises(ConfigError, match='jm_kgm2'):
+        run(retunes=[(0.1, BASE.replace(jm_kgm2=2 * BASE.jm_kgm2))])
