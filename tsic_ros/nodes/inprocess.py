@@ -110,8 +110,11 @@ class InProcessRig:
             return
         self._closed = True
         self.controller.trigger_deactivate()
-        self.controller.trigger_cleanup()  # closes the controller's bus
+        # Stop spinning before cleanup destroys the controller's entities: the executor's
+        # thread would otherwise wait on a guard condition that is gone (a traceback).
         self.executor.shutdown()
+        self._spin.join(5.0)
+        self.controller.trigger_cleanup()  # closes the controller's bus
         self.plant.close()
         for node in (self.controller, self.plant, self.probe):
             node.destroy_node()
