@@ -10,7 +10,7 @@ import pytest
 
 from test_bag_writer import write_run_bag
 from tsic_ros.analysis.analyze_cli import main
-from tsic_ros.analysis.bag_writer import BagWriter
+from tsic_ros.bag.writer import BagWriter
 
 EXE = Path(sys.executable).with_name('tsic-analyze')
 

@@ -12,8 +12,8 @@ from mcap.reader import make_reader
 
 from test_bag_writer import (
     CS_LABELS, T0_NS, WRENCH, labelled_bytes, wrench_bytes, write_run_bag)
-from tsic_ros.analysis.bag_reader import BagReader, load_run, read_messages
-from tsic_ros.analysis.bag_writer import BagWriter
+from tsic_ros.bag.reader import BagReader, load_run, read_messages
+from tsic_ros.bag.writer import BagWriter
 from tsic_ros.exceptions import BagError
 
 N_TRUNC = 3000

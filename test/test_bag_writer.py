@@ -16,8 +16,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import serialize_message
 from sensor_msgs.msg import JointState
 
-from tsic_ros.analysis.bag_reader import BagReader
-from tsic_ros.analysis.bag_writer import (
+from tsic_ros.bag.reader import BagReader
+from tsic_ros.bag.writer import (
     BagWriter, message_definition, qos_profiles_yaml, qos_to_dict, starts_with_header,
     type_description_hash)
 from tsic_ros.exceptions import BagError

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from tsic_ros.analysis import bench
+from tsic_ros.tools import bench
 
 EXE = Path(sys.executable).with_name('tsic-bench')
 SPREAD_FIGURES = ('calibration_ns', 'step_us', 'plant_step_us', 'sim_rtf', 'lockstep_hz')
@@ -37,7 +37,7 @@ def _non_negative(value):
 def report(tmp_path_factory):
     env = dict(os.environ, TSIC_BENCH_SCALE='test')
     work = tmp_path_factory.mktemp('bench')
-    command = [str(EXE)] if EXE.exists() else [sys.executable, '-m', 'tsic_ros.analysis.bench']
+    command = [str(EXE)] if EXE.exists() else [sys.executable, '-m', 'tsic_ros.tools.bench']
     proc = subprocess.run(command + ['--json', '--workdir', str(work)], env=env,
                           capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stderr[-3000:]

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from tsic_ros.analysis.experiment_cli import main
+from tsic_ros.sim.experiment_cli import main
 
 QUICK = ['--set', 'experiment.friction_points=2', '--set', 'experiment.friction_hold_s=0.2',
          '--set', 'experiment.jobs=1']

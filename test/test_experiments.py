@@ -2,7 +2,7 @@
 
 import pytest
 
-from tsic_ros.analysis.experiments import Setup, contact, friction, table3
+from tsic_ros.sim.experiments import Setup, contact, friction, table3
 
 
 def setup_with(**sections):

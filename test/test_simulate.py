@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from tsic_ros.analysis.simulate import simulate
+from tsic_ros.sim.simulate import simulate
 from tsic_ros.control.params import ControllerParams
 from tsic_ros.control.trajectory import point_to_point
 from tsic_ros.exceptions import ConfigError

@@ -13,9 +13,9 @@ _ENTRIES = {
     'plant': 'tsic_ros.nodes.plant_node',
     'recorder': 'tsic_ros.nodes.recorder_node',
     'analyze': 'tsic_ros.analysis.analyze_cli',
-    'experiment': 'tsic_ros.analysis.experiment_cli',
-    'demo': 'tsic_ros.nodes.demo',
-    'bench': 'tsic_ros.analysis.bench',
+    'experiment': 'tsic_ros.sim.experiment_cli',
+    'demo': 'tsic_ros.tools.demo',
+    'bench': 'tsic_ros.tools.bench',
 }
 
 

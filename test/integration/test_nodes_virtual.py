@@ -11,7 +11,7 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
 from nodes_harness import Rig, rmse, trajectory_msg, wait_for
-from tsic_ros.analysis.simulate import simulate
+from tsic_ros.sim.simulate import simulate
 from tsic_ros.control.params import ControllerParams
 from tsic_ros.control.trajectory import point_to_point
 from tsic_ros.plant.params import PlantParams, Scenario

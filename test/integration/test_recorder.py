@@ -22,7 +22,7 @@ from rclpy.duration import Duration
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
-from tsic_ros.analysis.bag_reader import BagReader
+from tsic_ros.bag.reader import BagReader
 from tsic_ros.nodes.inprocess import wait_for
 
 BIN = Path(sys.executable).parent

@@ -1,1 +1,1 @@
-"""tsic_ros.analysis layer (SPEC §2)."""
+"""Analysis of recordings (SPEC §7): metrics, plots and the `tsic-analyze` command."""

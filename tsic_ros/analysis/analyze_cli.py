@@ -22,7 +22,7 @@ import os
 import sys
 
 from tsic_ros.analysis import metrics
-from tsic_ros.analysis.bag_reader import (
+from tsic_ros.bag.reader import (
     TOPIC_CONTROLLER_STATE, TOPIC_TORQUE_SENSOR, load_run)
 from tsic_ros.exceptions import TsicError
 

@@ -1,1 +1,1 @@
-"""tsic_ros.nodes layer (SPEC §2)."""
+"""ROS 2 nodes only (SPEC §6): controller, plant, recorder, and their message helpers."""

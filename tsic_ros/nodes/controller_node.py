@@ -26,7 +26,7 @@ from tsic_ros.hal.drive import DriveLink
 from tsic_ros.hal.encoder import Encoder
 from tsic_ros.hal.transport import CanTransport
 from tsic_ros.nodes import messages, ros_params
-from tsic_ros.nodes.control_loop import ControlLoop, LoopConfig
+from tsic_ros.runtime.control_loop import ControlLoop, LoopConfig
 from tsic_ros.validation import build_dataclass
 
 CAN_DEFAULTS = {'interface': 'virtual', 'channel': 'tsic0', 'node_id': 1, 'bitrate': 0}

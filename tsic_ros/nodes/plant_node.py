@@ -20,7 +20,7 @@ from tsic_ros.exceptions import ConfigError, TsicError
 from tsic_ros.hal.device import DeviceEndpoint
 from tsic_ros.hal.transport import CanTransport
 from tsic_ros.nodes import messages, ros_params
-from tsic_ros.nodes.virtual_drive import DriveConfig, VirtualDrive
+from tsic_ros.hal.virtual_drive import DriveConfig, VirtualDrive
 from tsic_ros.plant.actuator import Actuator
 from tsic_ros.plant.params import PlantParams, Scenario
 from tsic_ros.validation import build_dataclass

@@ -37,10 +37,10 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from tsic_ros.analysis.bag_reader import (
+from tsic_ros.bag.reader import (
     TOPIC_CONTROLLER_STATE, TOPIC_DIAGNOSTICS, TOPIC_EXTERNAL_TORQUE, TOPIC_GROUND_TRUTH,
     TOPIC_JOINT_STATES, TOPIC_TORQUE_SENSOR)
-from tsic_ros.analysis.bag_writer import (
+from tsic_ros.bag.writer import (
     COMPRESSIONS, DEFAULT_CHUNK_SIZE, BagWriter, starts_with_header)
 from tsic_ros.exceptions import ConfigError, TsicError
 

@@ -31,7 +31,7 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from tsic_ros.analysis.simulate import simulate
+from tsic_ros.sim.simulate import simulate
 from tsic_ros.control.command import CommandSource, trajectory_from_points
 from tsic_ros.control.params import ControllerParams
 from tsic_ros.control.trajectory import point_to_point

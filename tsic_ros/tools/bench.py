@@ -173,7 +173,7 @@ def _clean(value):
 def run(scale, sections=SECTIONS, timer_s=None, analyze_s=None, workdir=None,
         realtime_on=True):
     """Run the benchmark; returns the JSON-ready result dict."""
-    from tsic_ros.analysis import bench_core as core
+    from tsic_ros.tools import bench_core as core
 
     result = {'scale': scale.name, 'calibration_ns': None, 'step_us': None,
               'plant_step_us': None, 'sim_rtf': None, 'lockstep_hz': None, 'timer': None,
@@ -245,7 +245,7 @@ def run(scale, sections=SECTIONS, timer_s=None, analyze_s=None, workdir=None,
         profiles.update(core.profiles(recording(), scale.profile_steps))
 
     def timer():
-        from tsic_ros.analysis.bench_timer import timer_figures
+        from tsic_ros.tools.bench_timer import timer_figures
         duration = scale.timer_s if timer_s is None else timer_s
         figures, info = timer_figures(TIMER_RATES, duration, min(scale.timer_block_s, duration),
                                       scale.timer_warmup_s, realtime_on,
@@ -256,14 +256,14 @@ def run(scale, sections=SECTIONS, timer_s=None, analyze_s=None, workdir=None,
         details['timer'] = info
 
     def recorder():
-        from tsic_ros.analysis.bench_io import recorder_figures
+        from tsic_ros.tools.bench_io import recorder_figures
         rate, info = recorder_figures(workdir, scale.recorder_rates, scale.recorder_stage_s,
                                       scale.recorder_pause_s, env)
         result['recorder_msgs_per_s'] = rate
         details['recorder'] = info
 
     def analyze():
-        from tsic_ros.analysis.bench_io import analyze_figures
+        from tsic_ros.tools.bench_io import analyze_figures
         duration = scale.analyze_s if analyze_s is None else analyze_s
         rate, rss, info = analyze_figures(workdir, duration, env)
         result['analyze_msgs_per_s'] = rate

@@ -4,7 +4,7 @@ Every figure is measured in blocks after a warm-up and reported as its median an
 99th-percentile *worst* block (`spread`): for a cost (µs, ns) that is the 99th percentile,
 for a rate (Hz, real-time factor) the rate of the 99th-percentile slowest block. The
 controller and the plant are fed realistic inputs: the encoder angles, commands and
-torques of a closed-loop run recorded with :func:`~tsic_ros.analysis.simulate.simulate`
+torques of a closed-loop run recorded with :func:`~tsic_ros.sim.simulate.simulate`
 (a periodic move into an aluminium-like wall and back, gravity on), replayed exactly.
 """
 
@@ -15,7 +15,7 @@ import os
 import pstats
 import time
 
-from tsic_ros.analysis.simulate import simulate
+from tsic_ros.sim.simulate import simulate
 from tsic_ros.control.joint_controller import JointController
 from tsic_ros.control.params import ControllerParams
 from tsic_ros.control.trajectory import Trajectory
@@ -311,7 +311,7 @@ class Lockstep:
         from tsic_ros.hal.drive import DriveLink
         from tsic_ros.hal.encoder import Encoder
         from tsic_ros.hal.transport import CanTransport
-        from tsic_ros.nodes.virtual_drive import DriveConfig, VirtualDrive
+        from tsic_ros.hal.virtual_drive import DriveConfig, VirtualDrive
 
         channel = f'tsic_bench_{os.getpid()}_{time.monotonic_ns()}'
         self.ts_s = ts_s

@@ -1,7 +1,7 @@
 """I/O figures of `tsic-bench`: recording throughput and offline-analysis throughput.
 
 Recorder: `tsic-recorder --ros-args -p bag:=PATH` runs as a subprocess; a publisher in a
-second process (``python -m tsic_ros.analysis.bench_io publish CONFIG``) publishes the
+second process (``python -m tsic_ros.tools.bench_io publish CONFIG``) publishes the
 controller's four topics with the controller node's QoS (reliable, depth 1000), in stages
 of increasing rate paced by absolute deadlines, with a pause after each stage so that the
 recorder can catch up. Every message carries its stage in its header stamp (sec = stage + 1,
@@ -218,7 +218,7 @@ def _publisher_main(config):
 
 
 def _bag_counts_by_stage(path):
-    from tsic_ros.analysis.bag_reader import BagReader
+    from tsic_ros.bag.reader import BagReader
 
     counts = {}
     wanted = frozenset(TOPICS)
@@ -244,7 +244,7 @@ def recorder_figures(workdir, rates, stage_s, pause_s, env, match_timeout_s=60.0
                             os.path.join(workdir, 'recorder.usage.json'), env=env,
                             stdout=log, stderr=subprocess.STDOUT)
         try:
-            pub = subprocess.run([sys.executable, '-m', 'tsic_ros.analysis.bench_io',
+            pub = subprocess.run([sys.executable, '-m', 'tsic_ros.tools.bench_io',
                                   'publish', json.dumps(config)], env=env,
                                  capture_output=True, timeout=budget)
             time.sleep(max(pause_s, 0.5))  # let the last messages reach the bag
@@ -284,7 +284,7 @@ def recorder_figures(workdir, rates, stage_s, pause_s, env, match_timeout_s=60.0
 
 def publisher_entry(argv):
     if len(argv) != 2 or argv[0] != 'publish':
-        print('usage: python -m tsic_ros.analysis.bench_io publish CONFIG_JSON', file=sys.stderr)
+        print('usage: python -m tsic_ros.tools.bench_io publish CONFIG_JSON', file=sys.stderr)
         return 2
     return _publisher_main(json.loads(argv[1]))
 
@@ -295,9 +295,9 @@ def _series(rate_hz):
     """One period of the benchmark's move, closed loop, sampled at `rate_hz`."""
     import numpy as np
 
-    from tsic_ros.analysis.bench_core import (MOVE_TIMES_S, PeriodicMove, controller_params,
+    from tsic_ros.tools.bench_core import (MOVE_TIMES_S, PeriodicMove, controller_params,
                                               scenario)
-    from tsic_ros.analysis.simulate import simulate
+    from tsic_ros.sim.simulate import simulate
     from tsic_ros.plant.params import PlantParams
 
     params = controller_params()
@@ -326,7 +326,7 @@ def _series(rate_hz):
 
 def generate_bag(path, duration_s, rate_hz=1000.0):
     """Write the analysis bag; returns (messages, seconds spent writing)."""
-    from tsic_ros.analysis.bag_writer import BagWriter
+    from tsic_ros.bag.writer import BagWriter
 
     built = templates()
     series = _series(rate_hz)

@@ -1,6 +1,6 @@
 """Streaming reader of rosbag2 bags with MCAP storage, and of single .mcap files.
 
-Reads what :mod:`tsic_ros.analysis.bag_writer` writes and what `ros2 bag record -s mcap`
+Reads what :mod:`tsic_ros.bag.writer` writes and what `ros2 bag record -s mcap`
 writes (also with `--compression-mode file`, `.mcap.zstd`), one message at a time, in file
 order. The records are split here with struct, a message in one call; the mcap library
 reads the Schema and Channel records and the summary (its streaming reader builds an object
@@ -9,7 +9,7 @@ summary and files cut short by a crash are read up to the last complete chunk, t
 reading stops cleanly and the file is listed in :attr:`BagReader.truncated`.
 
 Decoding (`decoder=`): 'fast' (default) reads WrenchStamped and JointState with
-:mod:`tsic_ros.analysis.cdr` (struct-based, one layout per topic) and every other type, or
+:mod:`tsic_ros.bag.cdr` (struct-based, one layout per topic) and every other type, or
 a schema that is not the standard definition, with mcap_ros2's decoder from the schema
 stored in the file; 'mcap_ros2' uses mcap_ros2 for every type (no ROS environment needed),
 'rclpy' the generated message classes; `raw=True` gives the serialized bytes.
@@ -33,7 +33,7 @@ from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Schema
 
-from tsic_ros.analysis import cdr
+from tsic_ros.bag import cdr
 from tsic_ros.exceptions import BagError
 
 MCAP_MAGIC = b'\x89MCAP0\r\n'

@@ -4,7 +4,7 @@ import os
 
 import numpy as np
 
-from tsic_ros.analysis.experiments import TABLE3_RATIOS
+from tsic_ros.sim.experiments import TABLE3_RATIOS
 
 
 def _pyplot():

@@ -26,7 +26,7 @@ import threading
 import time
 from array import array
 
-from tsic_ros.analysis.bench_core import PeriodicMove, controller_params, percentile, scenario
+from tsic_ros.tools.bench_core import PeriodicMove, controller_params, percentile, scenario
 
 METHOD = ('own timed loop replicating ControlLoop._run (control_loop._wait_until, same '
           'lateness and skip rule) calling ControlLoop._cycle; drive served in the same thread')
@@ -87,8 +87,8 @@ class TimerRig:
         from tsic_ros.hal.drive import DriveLink
         from tsic_ros.hal.encoder import Encoder
         from tsic_ros.hal.transport import CanTransport
-        from tsic_ros.nodes.control_loop import ControlLoop, LoopConfig
-        from tsic_ros.nodes.virtual_drive import DriveConfig, VirtualDrive
+        from tsic_ros.runtime.control_loop import ControlLoop, LoopConfig
+        from tsic_ros.hal.virtual_drive import DriveConfig, VirtualDrive
         from tsic_ros.control.joint_controller import JointController
         from tsic_ros.plant.actuator import Actuator
         from tsic_ros.plant.params import PlantParams
@@ -156,7 +156,7 @@ class _Record:
 
 def _block(rig, seconds, record, real):
     """One block of `seconds` of deadlines; `record` None for a warm-up."""
-    from tsic_ros.nodes.control_loop import _wait_until
+    from tsic_ros.runtime.control_loop import _wait_until
 
     monotonic, thread_time = time.monotonic, time.thread_time
     period = rig.config.period_s
@@ -205,7 +205,7 @@ def _alternate(rig, duration_s, block_s, warmup_s):
 def _cycle_costs(rate, node, cycles):
     """Back-to-back real cycles (no waiting), in the caller's thread: the CPU time of a
     cycle with and without the four messages, and a cProfile of where it goes."""
-    from tsic_ros.analysis.bench_core import _profiler, _top
+    from tsic_ros.tools.bench_core import _profiler, _top
 
     rig = TimerRig(rate, node)
     loop, cpu = rig.loop, time.thread_time
@@ -250,8 +250,8 @@ def timer_figures(rates, duration_s, block_s, warmup_s, realtime_on=True, profil
     """
     import rclpy
 
-    from tsic_ros.nodes import realtime
-    from tsic_ros.nodes.control_loop import SPIN_MARGIN_S, LoopConfig
+    from tsic_ros.runtime import realtime
+    from tsic_ros.runtime.control_loop import SPIN_MARGIN_S, LoopConfig
 
     from tsic_ros.nodes.controller_node import ControllerNode
 

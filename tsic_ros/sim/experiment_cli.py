@@ -57,7 +57,7 @@ def format_table(name, summary):
 
 
 def run(args):
-    from tsic_ros.analysis.experiments import EXPERIMENTS, SECTIONS, Setup
+    from tsic_ros.sim.experiments import EXPERIMENTS, SECTIONS, Setup
 
     config = load_file(args.config) if args.config else {}
     apply_overrides(config, args.overrides, SECTIONS)
@@ -67,7 +67,7 @@ def run(args):
     for name in names:
         summary, runs = EXPERIMENTS[name](setup)
         if args.plot:
-            from tsic_ros.analysis.figures import experiment_figures
+            from tsic_ros.sim.figures import experiment_figures
             summary['figures'] = experiment_figures(name, summary, runs, args.plot)
         results[name] = summary
         if not args.json:

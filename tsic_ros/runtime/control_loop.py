@@ -15,7 +15,7 @@ import time
 from tsic_ros.control.command import CommandSource
 from tsic_ros.exceptions import ConfigError
 from tsic_ros.hal.faults import DriveState, describe_fault
-from tsic_ros.nodes import realtime
+from tsic_ros.runtime import realtime
 
 MODES = ('timer', 'free_run')
 # Sleep until this much before a deadline, then spin: time.sleep overshoots by 60–90 µs.

@@ -11,7 +11,7 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-from tsic_ros.analysis.simulate import simulate
+from tsic_ros.sim.simulate import simulate
 from tsic_ros.control.params import ControllerParams
 from tsic_ros.control.trajectory import Trajectory, point_to_point
 from tsic_ros.exceptions import ConfigError

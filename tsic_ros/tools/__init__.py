@@ -1,0 +1,1 @@
+"""Tools that combine every layer (`tsic-demo`, `tsic-bench`); nothing imports them."""
