@@ -25,6 +25,7 @@ from tsic_ros.exceptions import ConfigError, TsicError
 from tsic_ros.hal.drive import DriveLink
 from tsic_ros.hal.encoder import Encoder
 from tsic_ros.hal.transport import CanTransport
+from tsic_ros import topics
 from tsic_ros.nodes import messages, ros_params
 from tsic_ros.runtime.control_loop import ControlLoop, LoopConfig
 from tsic_ros.validation import build_dataclass
@@ -255,7 +256,7 @@ class ControllerNode(Node):
             self._pub_sensor.publish(messages.wrench_z(stamp, joint, s.sensor_torque_nm))
         self._pub_ext.publish(messages.wrench_z(stamp, joint, st.tau_ext_nm))
         self._pub_state.publish(messages.labelled(
-            stamp, messages.CONTROLLER_STATE_LABELS,
+            stamp, topics.CONTROLLER_STATE_LABELS,
             (s.theta_cmd_rad, s.omega_cmd_rad_s, s.theta_l_rad, s.theta_m_rad, st.kf_kgm2,
              st.theta_c_rad, st.tau_dis_nm, st.tau_bl_nm, st.tau_ext_nm, s.tau_m_nm)))
 

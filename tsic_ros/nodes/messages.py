@@ -7,14 +7,6 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
 from sensor_msgs.msg import JointState
 
-# /tsic/controller_state: a sensor_msgs/JointState used as a labelled record (name[i]
-# labels position[i]); it carries a stamp, and every ROS tool can plot it.
-CONTROLLER_STATE_LABELS = ('theta_cmd_rad', 'omega_cmd_rad_s', 'theta_l_rad', 'theta_m_rad',
-                           'Kf', 'theta_c_rad', 'tau_dis_nm', 'tau_bl_nm', 'tau_ext_nm',
-                           'tau_m_nm')
-GROUND_TRUTH_LABELS = ('theta_m_rad', 'theta_l_rad', 'omega_l_rad_s', 'tau_ext_true_nm',
-                       'tau_contact_nm', 'tau_s_nm')
-
 
 def time_msg(t_s):
     """builtin_interfaces/Time of a time in seconds (≥ 0)."""

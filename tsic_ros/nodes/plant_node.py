@@ -19,6 +19,7 @@ from sensor_msgs.msg import JointState
 from tsic_ros.exceptions import ConfigError, TsicError
 from tsic_ros.hal.device import DeviceEndpoint
 from tsic_ros.hal.transport import CanTransport
+from tsic_ros import topics
 from tsic_ros.nodes import messages, ros_params
 from tsic_ros.hal.virtual_drive import DriveConfig, VirtualDrive
 from tsic_ros.plant.actuator import Actuator
@@ -105,7 +106,7 @@ class PlantNode(Node):
             self._pub_clock.publish(Clock(clock=stamp))
         if self.drive.periods % self._publish_every == 0:
             self._pub_truth.publish(messages.labelled(
-                stamp, messages.GROUND_TRUTH_LABELS,
+                stamp, topics.GROUND_TRUTH_LABELS,
                 (act.theta_m_rad, act.theta_l_rad, act.omega_l_rad_s, act.tau_ext_nm,
                  act.tau_contact_nm, act.tau_s_nm)))
 

@@ -136,6 +136,7 @@ def _sentinels(n, base):
 
 def templates():
     """{topic: (type, Template)} of the five recorded topics, built as the nodes build them."""
+    from tsic_ros import topics
     from tsic_ros.nodes import messages
 
     stamp = messages.time_msg(0.0)
@@ -149,12 +150,12 @@ def templates():
     s = _sentinels(1, 765432.0)
     out['/tsic/external_torque'] = ('geometry_msgs/msg/WrenchStamped', Template(
         messages.wrench_z(stamp, 'tsic_joint', s[0]), s))
-    s = _sentinels(len(messages.CONTROLLER_STATE_LABELS), 654321.0)
+    s = _sentinels(len(topics.CONTROLLER_STATE_LABELS), 654321.0)
     out['/tsic/controller_state'] = ('sensor_msgs/msg/JointState', Template(
-        messages.labelled(stamp, messages.CONTROLLER_STATE_LABELS, s), s))
-    s = _sentinels(len(messages.GROUND_TRUTH_LABELS), 543210.0)
+        messages.labelled(stamp, topics.CONTROLLER_STATE_LABELS, s), s))
+    s = _sentinels(len(topics.GROUND_TRUTH_LABELS), 543210.0)
     out[GROUND_TRUTH] = ('sensor_msgs/msg/JointState', Template(
-        messages.labelled(stamp, messages.GROUND_TRUTH_LABELS, s), s))
+        messages.labelled(stamp, topics.GROUND_TRUTH_LABELS, s), s))
     return out
 
 

@@ -54,6 +54,7 @@ def _publisher(node, ratio):
 
     :returns: (callable(sample), description)
     """
+    from tsic_ros import topics
     from tsic_ros.nodes import messages
 
     node._joint = 'tsic_joint'
@@ -69,7 +70,7 @@ def _publisher(node, ratio):
                                                        s.sensor_torque_nm))
         node._pub_ext.publish(messages.wrench_z(stamp, node._joint, st.tau_ext_nm))
         node._pub_state.publish(messages.labelled(
-            stamp, messages.CONTROLLER_STATE_LABELS,
+            stamp, topics.CONTROLLER_STATE_LABELS,
             (s.theta_cmd_rad, s.omega_cmd_rad_s, s.theta_l_rad, s.theta_m_rad, st.kf_kgm2,
              st.theta_c_rad, st.tau_dis_nm, st.tau_bl_nm, st.tau_ext_nm, s.tau_m_nm)))
 
