@@ -51,7 +51,7 @@ def test_kp_kd_from_omega_p_zeta_p_eq12():
     ('omega_tau_rad_s', 2e4),       # unstable impedance integrator at Ts = 100 µs
 ])
 def test_bad_value_raises_config_error_naming_it(key, value):
-    with pytest.raises(ConfigError, match=rf'controller\.{key}\b'):
+    with pytest.raises(ConfigError, match=rf'control\.{key}\b'):
         ControllerParams.from_mapping({key: value})
 
 
@@ -63,7 +63,7 @@ def test_jc_min_above_jc_max_is_rejected_either_way_round():
 
 
 def test_zeta_p_required_with_omega_p():
-    with pytest.raises(ConfigError, match=r'controller\.zeta_p'):
+    with pytest.raises(ConfigError, match=r'control\.zeta_p'):
         ControllerParams.from_mapping({'omega_p_rad_s': 20.0})
 
 

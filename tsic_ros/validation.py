@@ -1,5 +1,11 @@
-"""Small checks shared by the parameter objects: each error names the parameter."""
+"""Small checks shared by the parameter objects: each error names the parameter.
 
+A parameter's range is declared once, on its dataclass field (:func:`ranged`): the object
+checks it (:func:`check_ranges`), and the nodes show it in the parameter's descriptor
+(:func:`ranges_of`), so that the node, the offline tools and the YAML files agree.
+"""
+
+import dataclasses
 import math
 
 from tsic_ros.exceptions import ConfigError
@@ -82,3 +88,23 @@ def coerce(name, type_name, value):
     if not isinstance(value, expected) or (expected is not bool and isinstance(value, bool)):
         raise ConfigError(f'{name} must be {type_name}, got {value!r}')
     return value
+
+
+def ranged(default, low, high, doc=''):
+    """A dataclass field whose value must lie in [low, high] (shown in ROS descriptors)."""
+    return dataclasses.field(default=default, metadata={'range': (low, high), 'doc': doc})
+
+
+def ranges_of(cls_or_instance):
+    """{field name: (low, high)} of the fields declared with :func:`ranged`."""
+    return {f.name: f.metadata['range'] for f in dataclasses.fields(cls_or_instance)
+            if 'range' in f.metadata}
+
+
+def check_ranges(instance):
+    """Check every :func:`ranged` field of a dataclass instance.
+
+    :raises ConfigError: naming the first field out of its range.
+    """
+    for name, (low, high) in ranges_of(instance).items():
+        require_range(name, getattr(instance, name), low, high)

@@ -103,4 +103,4 @@ def test_silent_drive_faults_with_zero_torque(rig):
     wait_for(lambda: rig.loop.faulted, 30, 'the fault')
     assert 'silent' in rig.loop.fault_reason
     assert rig.loop.stats.missed_feedback <= max_missed + 1
-    assert rig.loop._tau == 0.0
+    assert rig.loop.tau_m_nm == 0.0

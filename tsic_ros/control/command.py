@@ -1,6 +1,81 @@
-"""The command the joint follows: a held setpoint or a trajectory, sampled per period."""
+"""The command the joint follows: a held setpoint or a trajectory, sampled per period.
+
+Also the checks of what arrives from outside (a trajectory's points, a setpoint) before it
+reaches the loop: each rejection is a ValueError whose message says what was wrong.
+"""
+
+import math
+from typing import List, NamedTuple, Sequence
 
 from tsic_ros.control.trajectory import Trajectory
+
+__all__ = ['CommandSource', 'JointPoints', 'joint_index', 'joint_points', 'joint_setpoint',
+           'trajectory_from_points']
+
+
+class JointPoints(NamedTuple):
+    """One joint's waypoints: times from start (s, strictly increasing), rad, rad/s, rad/s²."""
+
+    times_from_start_s: List[float]
+    positions_rad: List[float]
+    velocities_rad_s: List[float]
+    accelerations_rad_s2: List[float]
+
+
+def joint_index(names, joint):
+    """Where `joint` is in `names`.
+
+    :raises ValueError: if it is not there.
+    """
+    names = list(names)
+    if joint not in names:
+        raise ValueError(f'joint names {names} do not include {joint!r}')
+    return names.index(joint)
+
+
+def _finite(values, index, what, default=None):
+    if len(values) == 0 and default is not None:
+        return default
+    if index >= len(values):
+        raise ValueError(f'{what} is missing')
+    value = float(values[index])
+    if not math.isfinite(value):
+        raise ValueError(f'{what} is not finite ({value})')
+    return value
+
+
+def joint_points(names, joint, points):
+    """The waypoints of `joint` from a multi-joint trajectory (as JointTrajectory holds it).
+
+    :param points: (time_from_start_s, positions, velocities, accelerations) per point;
+        empty velocities or accelerations mean 0
+    :raises ValueError: if the joint is missing, there are no points, a value is missing
+        or not finite, or the times do not increase strictly.
+    """
+    j = joint_index(names, joint)
+    if not points:
+        raise ValueError('it has no points')
+    out = JointPoints([], [], [], [])
+    for i, (t_s, pos, vel, acc) in enumerate(points):
+        out.times_from_start_s.append(t_s)
+        out.positions_rad.append(_finite(pos, j, f'point {i} position'))
+        out.velocities_rad_s.append(_finite(vel, j, f'point {i} velocity', 0.0))
+        out.accelerations_rad_s2.append(_finite(acc, j, f'point {i} acceleration', 0.0))
+    times = out.times_from_start_s
+    for a, b in zip(times, times[1:]):
+        if not b > a:
+            raise ValueError(f'time_from_start must increase strictly ({a} then {b})')
+    return out
+
+
+def joint_setpoint(names, joint, positions: Sequence[float], velocities: Sequence[float]):
+    """(position rad, velocity rad/s) of `joint` in a streaming setpoint (velocity may be
+    left empty: 0).
+
+    :raises ValueError: if the joint or its position is missing or a value is not finite.
+    """
+    j = joint_index(names, joint)
+    return _finite(positions, j, 'position'), _finite(velocities, j, 'velocity', 0.0)
 
 
 def trajectory_from_points(t_start_s, current, times_from_start_s, positions_rad,

@@ -1,6 +1,6 @@
 """The composed joint controller: one `step()` per control period (SPEC §3, steps 1–8)."""
 
-import dataclasses
+from typing import NamedTuple
 
 from tsic_ros.exceptions import ConfigError
 from tsic_ros.control.backlash import AteEstimator
@@ -17,9 +17,8 @@ STRUCTURAL = ('ts_s', 'n', 'jm_kgm2', 'jl_kgm2', 'g_pd_rad_s', 'g_dob_rad_s', 'g
               'omega_tau_rad_s', 'zeta_tau')
 
 
-@dataclasses.dataclass
-class ControllerState:
-    """A snapshot of the controller's internals after a step (for logging and tests)."""
+class ControllerState(NamedTuple):
+    """The controller's internals after a step (for logging and tests); SI units."""
 
     omega_m_rad_s: float
     omega_l_rad_s: float
@@ -153,19 +152,15 @@ class JointController:
         if self._fault:
             tau = 0.0
         self._tau_applied = tau
-        self._last = (omega_m, omega_l, tau_f, tau_ext, tau_bl, kf, theta_c, omega_c,
-                      alpha_c, alpha_ref, tau_dis, tau_ref, tau)
+        fault = self._fault
+        # The fields of ControllerState in its order, as a bare tuple: this runs every
+        # period, and the named record is made only when someone asks (snapshot).
+        self._last = (omega_m, omega_l, tau_f, tau_ext, tau_bl, self._ate.error_rad, kf,
+                      theta_c, omega_c, alpha_c, alpha_ref, tau_dis, tau_ref, tau,
+                      tau != tau_ref and not fault, fault)
         return tau
 
     def snapshot(self):
-        """The internals of the last step as a :class:`ControllerState` (None before)."""
-        if self._last is None:
-            return None
-        (omega_m, omega_l, tau_f, tau_ext, tau_bl, kf, theta_c, omega_c, alpha_c,
-         alpha_ref, tau_dis, tau_ref, tau) = self._last
-        return ControllerState(
-            omega_m_rad_s=omega_m, omega_l_rad_s=omega_l, tau_f_nm=tau_f,
-            tau_ext_nm=tau_ext, tau_bl_nm=tau_bl, ate_rad=self._ate.error_rad,
-            kf_kgm2=kf, theta_c_rad=theta_c, omega_c_rad_s=omega_c, alpha_c_rad_s2=alpha_c,
-            alpha_ref_rad_s2=alpha_ref, tau_dis_nm=tau_dis, tau_m_ref_nm=tau_ref,
-            tau_m_nm=tau, saturated=tau != tau_ref and not self._fault, fault=self._fault)
+        """The internals of the last step, a :class:`ControllerState` (None before one)."""
+        last = self._last
+        return None if last is None else ControllerState._make(last)

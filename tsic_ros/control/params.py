@@ -7,8 +7,8 @@ given there; the defaults here are this package's choice (see README, "Control l
 import dataclasses
 
 from tsic_ros.exceptions import ConfigError
-from tsic_ros.validation import (build_dataclass, require_finite, require_non_negative,
-                                 require_positive)
+from tsic_ros.validation import (build_dataclass, check_ranges, ranged, require_finite,
+                                 require_non_negative, require_positive)
 
 KF_MODES = ('schedule', 'fixed')
 
@@ -27,16 +27,16 @@ class ControllerParams:
     tau_fc_nm: float = 0.0011
     dv_nms_rad: float = 0.00002
     omega_dz_rad_s: float = 3.0
-    kp: float = 150.0
-    kd: float = 30.0
+    kp: float = ranged(150.0, 0.0, 1e6)
+    kd: float = ranged(30.0, 0.0, 1e4)
     # Design helper of eq. 12: when omega_p_rad_s > 0, kp = ωp² and kd = 2ζp·ωp win.
     omega_p_rad_s: float = 0.0
     zeta_p: float = 0.0
     jc_max_kgm2: float = 1000.0
     jc_min_kgm2: float = 0.0225
-    a_per_nm: float = 17.0
+    a_per_nm: float = ranged(17.0, 0.0, 1000.0)
     omega_tau_rad_s: float = 3.0
-    zeta_tau: float = 1.0
+    zeta_tau: float = ranged(1.0, 0.0, 10.0)
     kf_mode: str = 'schedule'
     jc_fixed_kgm2: float = 0.03
     ate_compensation: bool = True
@@ -44,7 +44,7 @@ class ControllerParams:
     # τ̂bl joins τ̂ext only while |τ̂ext| >= ate_gate_nm (0: always, as the paper writes it).
     ate_gate_nm: float = 0.2
     feedforward: bool = False
-    tau_m_max_nm: float = 0.64
+    tau_m_max_nm: float = ranged(0.64, 0.0, 100.0)
 
     def __post_init__(self):
         for name in ('ts_s', 'n', 'jm_kgm2', 'jl_kgm2', 'g_pd_rad_s', 'g_dob_rad_s',
@@ -54,6 +54,7 @@ class ControllerParams:
         for name in ('tau_fc_nm', 'dv_nms_rad', 'omega_dz_rad_s', 'kp', 'kd',
                      'omega_p_rad_s', 'zeta_p', 'a_per_nm', 'ate_gate_nm'):
             require_non_negative(name, getattr(self, name))
+        check_ranges(self)
         if self.jc_min_kgm2 > self.jc_max_kgm2:
             raise ConfigError(f'jc_min_kgm2 ({self.jc_min_kgm2}) must not exceed '
                               f'jc_max_kgm2 ({self.jc_max_kgm2})')
@@ -90,7 +91,7 @@ class ControllerParams:
         return self.jl_kgm2 + self.jm_kgm2 * self.n ** 2
 
     @classmethod
-    def from_mapping(cls, mapping, section='controller'):
+    def from_mapping(cls, mapping, section='control'):
         """:raises ConfigError: naming `section.key` on any invalid or unknown value."""
         return build_dataclass(cls, mapping, section)
 

@@ -4,10 +4,12 @@ The motor encoder gives the angle at the motor shaft (rad at the motor, before t
 the load encoder the angle at the output; SPEC §3 works with both as they are (θm, θl).
 """
 
+import dataclasses
 import math
 from typing import Union
 
 from tsic_ros.exceptions import ConfigError
+from tsic_ros.validation import check_ranges, ranged
 
 TAU = 2.0 * math.pi
 
@@ -60,3 +62,21 @@ class Encoder:
     def __repr__(self) -> str:
         return (f'Encoder(counts_per_rev={self.counts_per_rev}, direction={self.direction}, '
                 f'zero_counts={self.zero_counts})')
+
+
+_MAX_COUNTS = 2 ** 31 - 1
+
+
+@dataclasses.dataclass(frozen=True)
+class EncoderConfig:
+    """The two encoders' resolutions (the `encoder.*` parameters), counts per revolution."""
+
+    counts_per_rev_m: int = ranged(65536, 16, _MAX_COUNTS, 'motor encoder counts per rev')
+    counts_per_rev_l: int = ranged(1048576, 16, _MAX_COUNTS, 'load encoder counts per rev')
+
+    def __post_init__(self):
+        check_ranges(self)
+
+    def encoders(self):
+        """(motor, load) :class:`Encoder` pair."""
+        return Encoder(self.counts_per_rev_m), Encoder(self.counts_per_rev_l)

@@ -14,6 +14,7 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
+from tsic_ros import topics
 from tsic_ros.nodes.controller_node import ControllerNode
 from tsic_ros.nodes.plant_node import PlantNode
 
@@ -42,6 +43,11 @@ def trajectory_msg(joint, points):
     return msg
 
 
+def _of(node, topic):
+    """A node-private topic (`~/name`) as another node must spell it."""
+    return topic.replace('~', node.get_fully_qualified_name(), 1)
+
+
 def _params(mapping):
     return [Parameter(name, value=value) for name, value in mapping.items()]
 
@@ -67,8 +73,9 @@ class InProcessRig:
             **(controller or {})}))
         self.probe = rclpy.create_node('rig_probe', context=self.context)
         self.traj_pub = self.probe.create_publisher(
-            JointTrajectory, '/controller/joint_trajectory', 10)
-        self.setpoint_pub = self.probe.create_publisher(JointState, '/controller/setpoint', 10)
+            JointTrajectory, _of(self.controller, topics.TRAJECTORY), 10)
+        self.setpoint_pub = self.probe.create_publisher(
+            JointState, _of(self.controller, topics.SETPOINT), 10)
         self.executor = MultiThreadedExecutor(num_threads=2, context=self.context)
         for node in (self.plant, self.controller, self.probe):
             self.executor.add_node(node)
@@ -78,7 +85,7 @@ class InProcessRig:
 
     @property
     def loop(self):
-        return self.controller._loop
+        return self.controller.loop
 
     def cycles(self):
         return self.loop.stats.cycles if self.loop is not None else 0

@@ -1,13 +1,16 @@
 """Declare a dataclass's fields as ROS 2 parameters, with descriptors, and read them back.
 
-Descriptions carry the unit (taken from the field name's suffix) and ranges where the
-parameter object knows them; validation itself is the dataclass's, so the node, the
-offline tools and the YAML files all reject the same values with the same message.
+Descriptions carry the unit (taken from the field name's suffix) and the range the
+dataclass declares on the field (`tsic_ros.validation.ranged`); validation itself is the
+dataclass's, so the node, the offline tools and the YAML files all reject the same values
+with the same message.
 """
 
 import dataclasses
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+
+from tsic_ros.validation import ranges_of
 
 _UNITS = (
     ('_nms_rad', 'N·m·s/rad'), ('_nm_rad', 'N·m/rad'), ('_rad_s2', 'rad/s²'),
@@ -42,21 +45,22 @@ def descriptor(name, value, description='', low=None, high=None, read_only=False
     return desc
 
 
-def declare_dataclass(node, prefix, instance, ranges=None, skip=()):
+def declare_dataclass(node, prefix, instance, skip=()):
     """Declare every field of `instance` as `prefix.field`, defaulting to its value.
 
-    :param ranges: optional {field: (low, high)} shown in the descriptors
+    The descriptor shows the field's declared range and its `doc`, if it has them.
+
     :returns: the names declared, without the prefix
     """
-    ranges = ranges or {}
+    ranges = ranges_of(instance)
     names = []
     for field in dataclasses.fields(instance):
         if field.name in skip:
             continue
         value = getattr(instance, field.name)
         low, high = ranges.get(field.name, (None, None))
-        node.declare_parameter(f'{prefix}.{field.name}', value,
-                               descriptor(field.name, value, low=low, high=high))
+        node.declare_parameter(f'{prefix}.{field.name}', value, descriptor(
+            field.name, value, field.metadata.get('doc', ''), low=low, high=high))
         names.append(field.name)
     return names
 

@@ -1,9 +1,13 @@
 """The controller's real-time loop, without ROS: SYNC, replies, control law, torque.
 
-It runs in its own thread with absolute deadlines (`timer` mode) or back to back
-(`free_run`, lockstep with the virtual plant). ROS callbacks hand it commands through a
-lock-free queue (`collections.deque` appends and pops are atomic); it hands samples to a
-publish callback and keeps the statistics the node reports on /diagnostics.
+The loop owns its timing, as python-can's ``BusABC.recv()`` does: :meth:`ControlLoop.run`
+paces cycles with absolute deadlines (`timer` mode, through a :class:`~.pacing.Pacer` and
+an injectable waiter) or back to back (`free_run`, lockstep with the virtual plant), and
+calls :meth:`ControlLoop.run_cycle` for each; a benchmark or a test drives
+:meth:`~ControlLoop.run_cycle` itself. ROS callbacks hand it commands (:class:`Hold`,
+:class:`Follow`, :class:`Retune`) through a lock-free queue (`collections.deque` appends
+and pops are atomic); it hands each cycle's :class:`Sample` to a publish callback and keeps
+the statistics the node reports on /diagnostics.
 """
 
 import collections
@@ -11,45 +15,41 @@ import dataclasses
 import math
 import threading
 import time
+from typing import Callable, NamedTuple
 
 from tsic_ros.control.command import CommandSource
+from tsic_ros.control.joint_controller import ControllerState
+from tsic_ros.control.params import ControllerParams
 from tsic_ros.exceptions import ConfigError
 from tsic_ros.hal.faults import DriveState, describe_fault
 from tsic_ros.runtime import realtime
+from tsic_ros.runtime.pacing import Pacer, wait_until
+from tsic_ros.validation import check_ranges, ranged
+
+__all__ = ['MODES', 'ControlLoop', 'Follow', 'Hold', 'LoopConfig', 'LoopStats', 'Retune',
+           'Sample']
 
 MODES = ('timer', 'free_run')
-# Sleep until this much before a deadline, then spin: time.sleep overshoots by 60–90 µs.
-SPIN_MARGIN_S = 300e-6
 
 
 @dataclasses.dataclass(frozen=True)
 class LoopConfig:
-    """How the loop runs."""
+    """How the loop runs; each range is checked here and shown in the node's descriptors."""
 
     mode: str = 'timer'
-    rate_hz: float = 1000.0
-    reply_timeout_s: float = 0.0
-    max_missed_cycles: int = 10
-    publish_every: int = 1
+    rate_hz: float = ranged(1000.0, 1.0, 20000.0)
+    reply_timeout_s: float = ranged(0.0, 0.0, 10.0)
+    max_missed_cycles: int = ranged(10, 1, 10000)
+    publish_every: int = ranged(1, 1, 100000)
     expect_sensor: bool = True
     realtime: bool = True
-    priority: int = 80
-    cpu: int = -1
+    priority: int = ranged(80, 1, 99)
+    cpu: int = ranged(-1, -1, 1023)
 
     def __post_init__(self):
         if self.mode not in MODES:
             raise ConfigError(f'mode must be one of {MODES}, got {self.mode!r}')
-        if not 1.0 <= self.rate_hz <= 20000.0:
-            raise ConfigError(f'rate_hz must be in [1, 20000], got {self.rate_hz!r}')
-        if not 0.0 <= self.reply_timeout_s <= 10.0:
-            raise ConfigError(f'reply_timeout_s must be in [0, 10], got {self.reply_timeout_s}')
-        if not 1 <= self.max_missed_cycles <= 10000:
-            raise ConfigError(f'max_missed_cycles must be in [1, 10000], '
-                              f'got {self.max_missed_cycles}')
-        if not 1 <= self.publish_every <= 100000:
-            raise ConfigError(f'publish_every must be >= 1, got {self.publish_every}')
-        if not 1 <= self.priority <= 99:
-            raise ConfigError(f'priority must be in [1, 99], got {self.priority}')
+        check_ranges(self)
 
     @property
     def period_s(self):
@@ -65,8 +65,7 @@ class LoopConfig:
         return 0.6 * self.period_s if self.mode == 'timer' else 1.0
 
 
-@dataclasses.dataclass
-class Sample:
+class Sample(NamedTuple):
     """One cycle, as the publishers need it (loop time in s, SI units)."""
 
     t_s: float
@@ -77,7 +76,33 @@ class Sample:
     omega_l_rad_s: float
     tau_m_nm: float
     sensor_torque_nm: float
-    state: object
+    """NaN when no torque-sensor reading came this cycle."""
+    state: ControllerState
+
+
+# -- what ROS callbacks hand the loop ----------------------------------------------------
+
+class Hold(NamedTuple):
+    """Hold a streaming setpoint until the next command."""
+
+    position_rad: float
+    velocity_rad_s: float = 0.0
+
+
+class Follow(NamedTuple):
+    """Follow a trajectory built in the loop, from the command in force at that cycle.
+
+    `build(t_now_s, current)` gets the loop time and the current (p, v, a) and returns
+    anything with `sample(t_s)`; :raises ValueError or ConfigError: to reject it.
+    """
+
+    build: Callable
+
+
+class Retune(NamedTuple):
+    """New controller parameters, switched without a bump (see JointController.retune)."""
+
+    params: ControllerParams
 
 
 class LoopStats:
@@ -117,24 +142,27 @@ class ControlLoop:
     :param encoder_m: motor :class:`~tsic_ros.hal.encoder.Encoder` (counts → rad at motor)
     :param encoder_l: load encoder
     :param config: :class:`LoopConfig`
-    :param publish: called with a :class:`Sample` every `publish_every` cycles
-    :param t0_s: loop time at the first cycle (the ROS clock at activation), s
+    :param publish: called with a :class:`Sample` every `publish_every` cycles (may be
+        replaced while the loop is not running: the attribute `publish`)
+    :param t0_s: loop time of cycle 0 (the ROS clock at activation), s
     :param log: callable(level, text) for the node's logger
+    :param waiter: callable(deadline_s) for timer mode (default: sleep, then spin)
     """
 
     def __init__(self, link, controller, encoder_m, encoder_l, config, publish=None,
-                 t0_s=0.0, log=None):
+                 t0_s=0.0, log=None, waiter=wait_until):
         self.link = link
         self.controller = controller
         self.encoder_m = encoder_m
         self.encoder_l = encoder_l
         self.config = config
+        self.publish = publish
+        self.t0_s = t0_s
         self.stats = LoopStats()
         self.fault_reason = ''
         self.realtime_status = 'not applied'
-        self._publish = publish
-        self._t0 = t0_s
         self._log = log or (lambda level, text: None)
+        self._waiter = waiter
         self._inbox = collections.deque()
         self._stop = threading.Event()
         self._thread = None
@@ -144,17 +172,13 @@ class ControlLoop:
 
     # -- handoff from ROS callbacks ----------------------------------------------------
 
-    def submit(self, item):
-        """Hand a command to the loop: ('hold', p, v) or ('trajectory', builder).
+    def submit(self, command):
+        """Hand a :class:`Hold`, :class:`Follow` or :class:`Retune` to the loop.
 
-        `builder(t_now_s, current)` returns the trajectory; it runs in the loop so that
-        the trajectory starts from the command in force at that very cycle.
+        It takes effect at the start of the next cycle; a rejected one is counted in
+        `stats.rejected_commands` and logged.
         """
-        self._inbox.append(item)
-
-    def retune(self, params):
-        """Hand new controller parameters to the loop (bumpless, see `retune`)."""
-        self._inbox.append(('retune', params))
+        self._inbox.append(command)
 
     # -- lifecycle ---------------------------------------------------------------------
 
@@ -166,9 +190,15 @@ class ControlLoop:
     def running(self):
         return self._thread is not None and self._thread.is_alive()
 
+    @property
+    def tau_m_nm(self):
+        """The motor torque last commanded, N·m (0 after a fault)."""
+        return self._tau
+
     def start(self):
+        """Run :meth:`run` in a thread of its own."""
         self._stop.clear()
-        self._thread = threading.Thread(target=self._run, name='tsic-control-loop',
+        self._thread = threading.Thread(target=self.run, name='tsic-control-loop',
                                         daemon=True)
         self._thread.start()
 
@@ -182,32 +212,46 @@ class ControlLoop:
 
     # -- the loop ----------------------------------------------------------------------
 
-    def _run(self):
+    def cycle_time_s(self, k):
+        """Loop time of cycle `k`, s: t0 + k·period (the stamp of its messages)."""
+        return self.t0_s + k * self.config.period_s
+
+    def run(self):
+        """Run cycles until :meth:`stop`, in the calling thread.
+
+        `timer`: cycle k at deadline start + k·period (real-time settings applied first,
+        lateness recorded, lost cycles skipped); `free_run`: back to back. An exception
+        in a cycle faults the loop (zero torque, drive disabled) and ends it.
+        """
         cfg = self.config
         if cfg.realtime and cfg.mode == 'timer':
             self.realtime_status = realtime.apply(cfg.priority, cfg.cpu)
         elif cfg.mode == 'free_run':
             self.realtime_status = 'not applied (free_run has no deadlines)'
-        period = cfg.period_s
-        self.stats.started_wall_s = start = time.monotonic()
+        stats, stop = self.stats, self._stop
+        pacer = Pacer(cfg.period_s, self._waiter)
+        pacer.start()
+        stats.started_wall_s = pacer.started_s
         k = 0
         try:
-            while not self._stop.is_set():
+            while not stop.is_set():
                 if cfg.mode == 'timer':
-                    deadline = start + k * period
-                    _wait_until(deadline)
-                    late = time.monotonic() - deadline
-                    self.stats.lateness_s.append(late)
-                    if late > period:
-                        self.stats.missed_deadlines += 1
-                        # Skip the cycles already lost rather than run them back to back.
-                        k += int(late // period)
-                self._cycle(self._t0 + k * period)
+                    k, late = pacer.wait_next()
+                    stats.lateness_s.append(late)
+                    stats.missed_deadlines = pacer.missed
+                self.run_cycle(k)
                 k += 1
-                self.stats.cycles += 1
         except Exception as exc:  # noqa: BLE001 - the loop must leave the drive safe
             self._enter_fault(f'control loop error: {exc!r}')
             self._log('error', self.fault_reason)
+
+    def run_cycle(self, k):
+        """Run cycle `k` now: SYNC, the replies, commands handed in, the law, the torque.
+
+        Its loop time is :meth:`cycle_time_s` (k). Counted in `stats.cycles`.
+        """
+        self._cycle(self.t0_s + k * self.config.period_s)
+        self.stats.cycles += 1
 
     def _cycle(self, t_s):
         link = self.link
@@ -243,30 +287,30 @@ class ControlLoop:
             return
         self._tau = tau
         link.send_torque(tau, enable=True)
-        if self._publish is not None and self.stats.cycles % self.config.publish_every == 0:
+        publish = self.publish
+        if publish is not None and self.stats.cycles % self.config.publish_every == 0:
             state = self.controller.snapshot()
             sensor = result.sensor_torque_nm
-            self._publish(Sample(
-                t_s=t_s, theta_cmd_rad=p_cmd, omega_cmd_rad_s=v_cmd, theta_m_rad=theta_m,
-                theta_l_rad=theta_l, omega_l_rad_s=state.omega_l_rad_s, tau_m_nm=tau,
-                sensor_torque_nm=math.nan if sensor is None else sensor, state=state))
+            publish(Sample(t_s, p_cmd, v_cmd, theta_m, theta_l, state.omega_l_rad_s, tau,
+                           math.nan if sensor is None else sensor, state))
 
     def _drain_inbox(self, t_s):
         inbox = self._inbox
         while inbox:
-            item = inbox.popleft()
-            kind = item[0]
+            command = inbox.popleft()
             try:
-                if kind == 'retune':
-                    self.controller.retune(item[1])
+                if isinstance(command, Retune):
+                    self.controller.retune(command.params)
                 elif self._command is None:
                     # No feedback yet: nothing to start from; keep it for the next cycle.
-                    inbox.appendleft(item)
+                    inbox.appendleft(command)
                     return
-                elif kind == 'hold':
-                    self._command.hold(item[1], item[2])
+                elif isinstance(command, Hold):
+                    self._command.hold(command.position_rad, command.velocity_rad_s)
+                elif isinstance(command, Follow):
+                    self._command.follow(command.build(t_s, self._command.last))
                 else:
-                    self._command.follow(item[1](t_s, self._command.last))
+                    raise ValueError(f'unknown command {command!r}')
             except (ValueError, ConfigError) as exc:
                 self.stats.rejected_commands += 1
                 self._log('warn', f'command rejected: {exc}')
@@ -277,11 +321,3 @@ class ControlLoop:
             self.fault_reason = reason
             self._log('error', f'FAULT: {reason}; torque set to zero, drive disabled')
         self._tau = 0.0
-
-
-def _wait_until(deadline):
-    remaining = deadline - time.monotonic()
-    if remaining > SPIN_MARGIN_S:
-        time.sleep(remaining - SPIN_MARGIN_S)
-    while time.monotonic() < deadline:
-        pass

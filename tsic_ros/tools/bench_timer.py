@@ -4,23 +4,22 @@ These VMs stall (SPEC §9), so a loop's lateness means something only next to a 
 measured alternately in the same run: blocks of `block_s` run A (floor) B (real) A B … in
 one thread, after a warm-up of each.
 
-- *floor*: a bare loop waiting for absolute deadlines exactly as the control loop does
-  (`control_loop._wait_until`: sleep to `SPIN_MARGIN_S` before the deadline, then spin).
-- *real*: `ControlLoop._cycle` — SYNC, replies, the real `JointController` step, the torque
-  command, and the controller node's four messages, built and published by the publish
-  callback the node hands its loop (`ControllerNode._publish_sample`, on a ControllerNode
-  that is constructed but never configured or spun: its own rclpy publishers and QoS)
-  — driven from this module's copy of `ControlLoop._run`'s timing (same deadline, lateness
-  and skip rule), so that it can alternate with the floor in one thread. The virtual drive
-  (`VirtualDrive` on a `virtual` bus) answers in the same thread, right after each SYNC and
-  each command, so its plant step (one period, 10 sub-steps) is inside the cycle and no
-  second Python thread competes for the GIL.
+Both wait through one :class:`~tsic_ros.runtime.pacing.Pacer` (the loop's own timing
+rule: sleep to `SPIN_MARGIN_S` before the deadline, spin, skip lost cycles):
+
+- *floor*: the bare Pacer, nothing else;
+- *real*: the Pacer, then `ControlLoop.run_cycle` — SYNC, replies, the real
+  `JointController` step, the torque command, and the controller's four messages
+  published by the controller node's own :class:`~tsic_ros.nodes.sample_publisher.
+  SamplePublisher` (its topics and QoS) on a node of the bench. The virtual drive
+  (`VirtualDrive` on a `virtual` bus) answers in the same thread, right after each SYNC
+  and each command, so its plant step (one period, 10 sub-steps) is inside the cycle and
+  no second Python thread competes for the GIL.
 
 Both run in one thread with the control loop's real-time settings (`realtime.apply`:
 SCHED_FIFO, mlockall, where the OS allows), as the node's loop thread does.
 """
 
-import math
 import os
 import threading
 import time
@@ -28,8 +27,8 @@ from array import array
 
 from tsic_ros.tools.bench_core import PeriodicMove, controller_params, percentile, scenario
 
-METHOD = ('own timed loop replicating ControlLoop._run (control_loop._wait_until, same '
-          'lateness and skip rule) calling ControlLoop._cycle; drive served in the same thread')
+METHOD = ('runtime.pacing.Pacer (the loop\'s deadline, lateness and skip rule) driving '
+          'ControlLoop.run_cycle; drive served in the same thread')
 
 
 class _Offset:
@@ -43,56 +42,20 @@ class _Offset:
         return self._move.sample(t_s - self._t0)
 
 
-def _publisher(node, ratio):
-    """The controller node's own publish callback, or a replica when it cannot be used.
-
-    `node` is a :class:`~tsic_ros.nodes.controller_node.ControllerNode` (constructed, not
-    configured): its publishers have the node's topics and QoS, and its `_publish_sample`
-    is the callback the node hands its ControlLoop. It needs what `on_activate` sets
-    (`_joint`, `_ratio`). If that code path changed shape, a replica builds the same four
-    messages with tsic_ros.nodes.messages on the same publishers (said in the details).
-
-    :returns: (callable(sample), description)
-    """
-    from tsic_ros import topics
-    from tsic_ros.nodes import messages
-
-    node._joint = 'tsic_joint'
-    node._ratio = ratio
-
-    def replica(s):
-        stamp = messages.time_msg(s.t_s)
-        st = s.state
-        node._pub_joint.publish(messages.joint_state(
-            stamp, node._joint, s.theta_l_rad, s.omega_l_rad_s, ratio * s.tau_m_nm))
-        if not math.isnan(s.sensor_torque_nm):
-            node._pub_sensor.publish(messages.wrench_z(stamp, node._joint,
-                                                       s.sensor_torque_nm))
-        node._pub_ext.publish(messages.wrench_z(stamp, node._joint, st.tau_ext_nm))
-        node._pub_state.publish(messages.labelled(
-            stamp, topics.CONTROLLER_STATE_LABELS,
-            (s.theta_cmd_rad, s.omega_cmd_rad_s, s.theta_l_rad, s.theta_m_rad, st.kf_kgm2,
-             st.theta_c_rad, st.tau_dis_nm, st.tau_bl_nm, st.tau_ext_nm, s.tau_m_nm)))
-
-    own = getattr(node, '_publish_sample', None)
-    return (own, 'ControllerNode._publish_sample') if callable(own) else \
-        (replica, 'replica of ControllerNode._publish_sample (tsic_ros.nodes.messages)')
-
-
 class TimerRig:
-    """One ControlLoop at `rate_hz` over a `virtual` bus, publishing through `node`
-    (a ControllerNode, see :func:`_publisher`)."""
+    """One ControlLoop at `rate_hz` over a `virtual` bus, publishing through `samples`
+    (a :class:`~tsic_ros.nodes.sample_publisher.SamplePublisher`)."""
 
-    def __init__(self, rate_hz, node):
+    def __init__(self, rate_hz, samples):
+        from tsic_ros.control.joint_controller import JointController
         from tsic_ros.hal.device import DeviceEndpoint
         from tsic_ros.hal.drive import DriveLink
         from tsic_ros.hal.encoder import Encoder
         from tsic_ros.hal.transport import CanTransport
-        from tsic_ros.runtime.control_loop import ControlLoop, LoopConfig
         from tsic_ros.hal.virtual_drive import DriveConfig, VirtualDrive
-        from tsic_ros.control.joint_controller import JointController
         from tsic_ros.plant.actuator import Actuator
         from tsic_ros.plant.params import PlantParams
+        from tsic_ros.runtime.control_loop import ControlLoop, Follow, LoopConfig
 
         class ServedLink(DriveLink):
             """DriveLink whose drive answers at once, in this thread, on the same bus."""
@@ -121,16 +84,16 @@ class TimerRig:
                                   Actuator(pp, scenario(), period), DriveConfig())
         self.link.drive = self.drive
         params = controller_params(period)
-        publish, self.publish_path = _publisher(node, params.n)
+        samples.ratio = params.n
         self.published = 0
 
         def count_and_publish(sample):
-            publish(sample)
+            samples.publish(sample)
             self.published += 1
 
         self.loop = ControlLoop(self.link, JointController(params), Encoder(pp.counts_per_rev_m),
                                 Encoder(pp.counts_per_rev_l), config, count_and_publish, 0.0)
-        self.loop.submit(('trajectory', lambda t_now, current: _Offset(t_now)))
+        self.loop.submit(Follow(lambda t_now, current: _Offset(t_now)))
         self.k_total = 0
 
     def close(self):
@@ -157,39 +120,29 @@ class _Record:
 
 def _block(rig, seconds, record, real):
     """One block of `seconds` of deadlines; `record` None for a warm-up."""
-    from tsic_ros.runtime.control_loop import _wait_until
+    from tsic_ros.runtime.pacing import Pacer
 
     monotonic, thread_time = time.monotonic, time.thread_time
-    period = rig.config.period_s
-    periods = max(1, int(round(seconds / period)))
-    loop = rig.loop
-    cycle = loop._cycle
-    t0_s, base = loop._t0, rig.k_total
-    start = monotonic()
+    pacer = Pacer(rig.config.period_s)
+    periods = max(1, int(round(seconds / pacer.period_s)))
+    loop, base = rig.loop, rig.k_total
+    pacer.start()
     k = 0
-    while k < periods:
-        deadline = start + k * period
-        _wait_until(deadline)
-        now = monotonic()
-        late = now - deadline
-        if late > period:
-            skip = int(late // period)
-            k += skip
-            if record is not None:
-                record.missed += 1
-                record.skipped += skip
+    while pacer.next_index < periods:
+        k, late = pacer.wait_next()
         if real:
-            c0 = thread_time()
-            cycle(t0_s + (base + k) * period)
-            loop.stats.cycles += 1
+            now, c0 = monotonic(), thread_time()
+            loop.run_cycle(base + k)
             if record is not None:
                 record.cycle_cpu_s.append(thread_time() - c0)
                 record.cycle_s.append(monotonic() - now)
         if record is not None:
             record.lateness_s.append(late)
-        k += 1
+    if record is not None:
+        record.missed += pacer.missed
+        record.skipped += pacer.skipped
     if real:
-        rig.k_total += k
+        rig.k_total += k + 1
 
 
 def _alternate(rig, duration_s, block_s, warmup_s):
@@ -203,30 +156,29 @@ def _alternate(rig, duration_s, block_s, warmup_s):
     return floor, real, blocks
 
 
-def _cycle_costs(rate, node, cycles):
+def _cycle_costs(rate, samples, cycles):
     """Back-to-back real cycles (no waiting), in the caller's thread: the CPU time of a
     cycle with and without the four messages, and a cProfile of where it goes."""
     from tsic_ros.tools.bench_core import _profiler, _top
 
-    rig = TimerRig(rate, node)
+    rig = TimerRig(rate, samples)
     loop, cpu = rig.loop, time.thread_time
-    period = rig.config.period_s
     k = 0
 
     def cycles_cpu_us(n):
         nonlocal k
         c0 = cpu()
         for _ in range(n):
-            loop._cycle(k * period)
+            loop.run_cycle(k)
             k += 1
         return (cpu() - c0) * 1e6 / n
 
     try:
         cycles_cpu_us(50)  # warm-up, and the first feedback primes the controller
         with_publish = cycles_cpu_us(cycles)
-        publish, loop._publish = loop._publish, None
+        publish, loop.publish = loop.publish, None
         without = cycles_cpu_us(cycles)
-        loop._publish = publish
+        loop.publish = publish
         prof = _profiler()
         prof.enable()
         cycles_cpu_us(cycles)
@@ -251,14 +203,15 @@ def timer_figures(rates, duration_s, block_s, warmup_s, realtime_on=True, profil
     """
     import rclpy
 
+    from tsic_ros.nodes.sample_publisher import SamplePublisher
     from tsic_ros.runtime import realtime
-    from tsic_ros.runtime.control_loop import SPIN_MARGIN_S, LoopConfig
-
-    from tsic_ros.nodes.controller_node import ControllerNode
+    from tsic_ros.runtime.control_loop import LoopConfig
+    from tsic_ros.runtime.pacing import SPIN_MARGIN_S
 
     context = rclpy.Context()
     rclpy.init(context=context, domain_id=domain_id)
-    node = ControllerNode(context=context)  # its publishers; never configured or spun
+    node = rclpy.create_node('tsic_bench_timer', context=context)  # never spun
+    samples = SamplePublisher(node, 'tsic_joint', 1.0)
     out, details = {}, {'method': METHOD, 'block_s': block_s, 'warmup_s': warmup_s,
                         'duration_s_each': duration_s, 'spin_margin_us': SPIN_MARGIN_S * 1e6}
     box = {}
@@ -269,7 +222,7 @@ def timer_figures(rates, duration_s, block_s, warmup_s, realtime_on=True, profil
             box['realtime'] = realtime.apply(cfg.priority, cfg.cpu) if realtime_on \
                 else 'not applied (--no-realtime)'
             for rate in rates:
-                rig = TimerRig(rate, node)
+                rig = TimerRig(rate, samples)
                 try:
                     floor, real, blocks = _alternate(rig, duration_s, block_s, warmup_s)
                 finally:
@@ -287,7 +240,7 @@ def timer_figures(rates, duration_s, block_s, warmup_s, realtime_on=True, profil
         details['realtime'] = box['realtime']
         if profile_cycles:  # here, not in the SCHED_FIFO thread: it runs without waiting
             details['cycle_costs'], details['profile_cycle'] = _cycle_costs(
-                rates[0], node, profile_cycles)
+                rates[0], samples, profile_cycles)
         for rate in rates:
             floor, real, blocks, rig = box[rate]
             key = str(int(rate))
@@ -308,7 +261,7 @@ def timer_figures(rates, duration_s, block_s, warmup_s, realtime_on=True, profil
                 'missed_feedback': rig.loop.stats.missed_feedback,
                 'controller_fault': rig.loop.faulted, 'fault_reason': rig.loop.fault_reason,
                 'drive_state': getattr(rig.drive.state, 'name', str(rig.drive.state)),
-                'publish_path': rig.publish_path,
+                'publish_path': 'SamplePublisher.publish',
             }
     finally:
         node.destroy_node()

@@ -17,6 +17,7 @@ import subprocess
 import sys
 import time
 
+from tsic_ros import topics
 from tsic_ros.exceptions import TsicError
 
 WALL_RAD = 1.6
@@ -58,9 +59,9 @@ def record_run(bag, label, args, phases, controller=None, plant=None):
     try:
         with InProcessRig(args.interface, args.channel, controller, plant) as rig:
             rig.wait_running()
-            pub = rig.controller._pub_state
-            wait_for(lambda: pub.get_subscription_count() > 0 or recorder.poll() is not None,
-                     60, 'the recorder to subscribe')
+            node = rig.controller
+            wait_for(lambda: node.count_subscribers(topics.CONTROLLER_STATE) > 0
+                     or recorder.poll() is not None, 60, 'the recorder to subscribe')
             if recorder.poll() is not None:
                 raise TsicError(f'the recorder exited with {recorder.returncode}')
             total = sum(d for _, d in phases)

@@ -1,0 +1,77 @@
+"""Absolute deadlines at a fixed period: wait, measure the lateness, skip lost cycles.
+
+The timing rule of the controller's loop lives here once; the loop and the benchmark's
+bare floor loop both wait through a :class:`Pacer`, so they are late for the same reasons.
+"""
+
+import time
+
+__all__ = ['SPIN_MARGIN_S', 'Pacer', 'wait_until']
+
+# Sleep until this much before a deadline, then spin: time.sleep overshoots by 60–90 µs
+# on these machines (SPEC §9).
+SPIN_MARGIN_S = 300e-6
+
+
+def wait_until(deadline_s):
+    """Return at `deadline_s` (time.monotonic, s): sleep to SPIN_MARGIN_S before, then spin."""
+    remaining = deadline_s - time.monotonic()
+    if remaining > SPIN_MARGIN_S:
+        time.sleep(remaining - SPIN_MARGIN_S)
+    while time.monotonic() < deadline_s:
+        pass
+
+
+class Pacer:
+    """Deadlines `start + k·period`; :meth:`wait_next` returns the cycle to run now.
+
+    A cycle that starts more than one period late skips the cycles already lost rather
+    than running them back to back (a late loop must not race to catch up).
+
+    :param period_s: the period, s
+    :param waiter: callable(deadline_s) that returns at the deadline (default
+        :func:`wait_until`; a test or a simulation may inject its own)
+    """
+
+    def __init__(self, period_s, waiter=wait_until):
+        self.period_s = period_s
+        self._waiter = waiter
+        self._start = None
+        self._k = 0
+        self.missed = 0
+        """Cycles that started more than one period late."""
+        self.skipped = 0
+        """Periods skipped because of them."""
+
+    def start(self, now_s=None):
+        """Deadline 0 is `now_s` (default: now); counting restarts."""
+        self._start = time.monotonic() if now_s is None else now_s
+        self._k = 0
+
+    @property
+    def started_s(self):
+        """time.monotonic of deadline 0 (None before :meth:`start`)."""
+        return self._start
+
+    @property
+    def next_index(self):
+        """The index of the next deadline :meth:`wait_next` waits for."""
+        return self._k
+
+    def wait_next(self):
+        """Wait for the next deadline.
+
+        :returns: (k, lateness_s): the index of the cycle to run now and how late it starts
+        """
+        period = self.period_s
+        deadline = self._start + self._k * period
+        self._waiter(deadline)
+        late = time.monotonic() - deadline
+        if late > period:
+            skip = int(late // period)
+            self.missed += 1
+            self.skipped += skip
+            self._k += skip
+        k = self._k
+        self._k = k + 1
+        return k, late
