@@ -1,9 +1,15 @@
+import sys
 from glob import glob
 
 from setuptools import find_packages, setup
 
 package_name = 'tsic_ros'
 executables = ['controller', 'plant', 'recorder', 'analyze', 'experiment', 'demo', 'bench']
+# colcon builds a ROS workspace with `setup.py install` or `setup.py develop`, and
+# setup.cfg puts the scripts in lib/tsic_ros, where `ros2 run tsic_ros NAME` looks: there
+# they keep the ROS names. pip (a wheel, editable or not: `make setup`) puts them on the
+# environment's PATH, where a bare `plant` would say nothing: there they are `tsic-NAME`.
+ros_layout = any(command in sys.argv[1:] for command in ('install', 'develop'))
 
 setup(
     name=package_name,
@@ -23,10 +29,8 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            # `ros2 run tsic_ros NAME` finds NAME in lib/tsic_ros; `tsic-NAME` is the same
-            # command in a plain Python environment.
-            *[f'{name} = tsic_ros.cli:{name}' for name in executables],
-            *[f'tsic-{name} = tsic_ros.cli:{name}' for name in executables],
+            f'{name if ros_layout else "tsic-" + name} = tsic_ros.cli:{name}'
+            for name in executables
         ],
     },
 )

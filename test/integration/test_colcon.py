@@ -112,10 +112,15 @@ def resolve(env, name):
 def test_install_layout(workspace):
     ws, prefix, elapsed = workspace
     print(f'colcon build: {elapsed:.1f} s')
-    for name in EXECUTABLES + [f'tsic-{n}' for n in EXECUTABLES]:
+    for name in EXECUTABLES:
         path = prefix / 'lib' / PACKAGE / name
         assert path.is_file(), f'{path} missing'
         assert os.access(path, os.X_OK), f'{path} not executable'
+    # Only the `ros2 run` names there; the tsic-* commands are the plain environment's.
+    assert sorted(os.listdir(prefix / 'lib' / PACKAGE)) == sorted(EXECUTABLES)
+    for name in EXECUTABLES:
+        assert os.access(os.path.join(VENV_BIN, f'tsic-{name}'), os.X_OK), f'tsic-{name}'
+        assert not os.path.exists(os.path.join(VENV_BIN, name)), f'{name} in {VENV_BIN}'
     marker = prefix / 'share' / 'ament_index' / 'resource_index' / 'packages' / PACKAGE
     assert marker.is_file()
     share = prefix / 'share' / PACKAGE
