@@ -2,6 +2,7 @@
 
 import pytest
 
+from tsic_ros.exceptions import ConfigError
 from tsic_ros.sim.experiments import Setup, contact, friction, table3
 
 
@@ -29,6 +30,15 @@ def check_contact(summary):
     assert summary['with']['peak_sensor_Nm'] < summary['without']['peak_sensor_Nm']
     # "Little change to the angle response": well under a degree RMS.
     assert summary['angle_rms_diff_rad'] < 0.03
+
+
+def test_sections_are_the_nodes_and_the_loop_rate_sets_ts():
+    assert setup_with().control.ts_s == 100e-6
+    setup = setup_with(control={'kp': 120.0}, loop={'rate_hz': 1000.0, 'mode': 'free_run'},
+                       drive={'tau_m_max_nm': 0.5}, can={'channel': 'x'})
+    assert setup.control.kp == 120.0 and setup.control.ts_s == pytest.approx(1e-3)
+    with pytest.raises(ConfigError, match="'controller'"):
+        setup_with(controller={'kp': 120.0})
 
 
 def test_table3_trends_at_defaults():

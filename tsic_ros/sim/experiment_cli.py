@@ -1,26 +1,35 @@
-"""`tsic-experiment friction|table3|contact|all`: the paper's experiments in simulation."""
+"""`tsic-experiment friction|table3|contact|all`: the paper's experiments in simulation.
+
+`--config` takes the nodes' own parameter files (`config/controller.yaml`,
+`config/plant.yaml`) or plain sectioned YAML, several of them merged in order; what the
+experiments do not use is listed at `--verbose`.
+"""
 
 import argparse
 import json
 import sys
 
 from tsic_ros.config import apply_overrides, load_file
-from tsic_ros.exceptions import TsicError
+from tsic_ros.console import note, run_cli
 
+PROG = 'tsic-experiment'
 NAMES = ('friction', 'table3', 'contact')
 
 
 def build_parser():
     parser = argparse.ArgumentParser(
-        prog='tsic-experiment',
+        prog=PROG,
         description='Reproduce the paper\'s experiments on the virtual actuator (SPEC §8).')
     parser.add_argument('experiment', choices=NAMES + ('all',))
     parser.add_argument('--json', action='store_true', help='machine output on stdout')
     parser.add_argument('--plot', metavar='DIR', help='write PNG figures into DIR')
-    parser.add_argument('--config', metavar='FILE',
-                        help='YAML with sections controller/plant/scenario/experiment')
+    parser.add_argument('--config', metavar='FILE', action='append', default=[],
+                        help='YAML with sections control/loop/plant/scenario/experiment, '
+                             'or a node\'s ROS 2 parameter file (repeatable: later wins)')
     parser.add_argument('--set', metavar='SECTION.KEY=VALUE', action='append', default=[],
                         dest='overrides', help='override one config value (repeatable)')
+    parser.add_argument('--verbose', action='store_true',
+                        help='note on stderr what the config holds that is not used')
     return parser
 
 
@@ -56,12 +65,36 @@ def format_table(name, summary):
     return lines
 
 
+def ignored_note(config):
+    """The --verbose line: what of `config` (a :class:`~tsic_ros.config.Config`) is unused.
+
+    :returns: the text, or None when everything is used
+    """
+    from tsic_ros.sim.experiments import ignored
+
+    sections, keys = ignored(config.sections)
+    parts = []
+    if sections:
+        parts.append('sections ' + ', '.join(sections))
+    if keys:
+        parts.append('keys ' + ', '.join(keys))
+    if config.scalars:
+        parts.append('node parameters ' + ', '.join(config.scalars))
+    if not parts:
+        return None
+    return 'not used by the experiments (ignored): ' + '; '.join(parts)
+
+
 def run(args):
     from tsic_ros.sim.experiments import EXPERIMENTS, SECTIONS, Setup
 
-    config = load_file(args.config) if args.config else {}
-    apply_overrides(config, args.overrides, SECTIONS)
-    setup = Setup.from_config(config)
+    config = load_file(*args.config)
+    apply_overrides(config.sections, args.overrides, SECTIONS)
+    setup = Setup.from_config(config.sections)
+    if args.verbose:
+        text = ignored_note(config)
+        if text:
+            note(PROG, text)
     names = NAMES if args.experiment == 'all' else (args.experiment,)
     results = {}
     for name in names:
@@ -82,14 +115,8 @@ def run(args):
 
 
 def main(argv=None):
-    args = build_parser().parse_args(argv)
-    try:
-        return run(args)
-    except TsicError as exc:
-        print(f'tsic-experiment: error: {exc}', file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        return 130
+    # argparse exits 2 on a usage error by itself; run_cli gives bad input the same status.
+    return run_cli(PROG, lambda: run(build_parser().parse_args(argv)))
 
 
 if __name__ == '__main__':

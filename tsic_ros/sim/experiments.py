@@ -2,6 +2,11 @@
 
 Each experiment returns a JSON-ready summary and, for the figures, the series it ran.
 Independent runs go to a process pool so a sweep uses every core.
+
+The configuration is the nodes' (:mod:`tsic_ros.runtime.sections`: `control`, `loop`,
+`plant`, `scenario`, `drive`) plus `experiment`. Of `loop` only `rate_hz` counts (it sets
+the control period); `drive`, `can` and `encoder` are checked or skipped but play no part,
+so the nodes' own files replay here as the nodes run them.
 """
 
 import dataclasses
@@ -16,11 +21,16 @@ from tsic_ros.control.params import ControllerParams
 from tsic_ros.control.trajectory import Trajectory, point_to_point
 from tsic_ros.exceptions import ConfigError
 from tsic_ros.plant.params import PlantParams, Scenario
+from tsic_ros.runtime import sections as joint_sections
 from tsic_ros.validation import build_dataclass, require_non_negative, require_positive
 
 # Table III: Jc / Jn of the six cases.
 TABLE3_RATIOS = (0.5, 0.75, 1.0, 5.0, 10000.0, 100000.0)
-SECTIONS = ('controller', 'plant', 'scenario', 'experiment')
+# Every section a config may hold here (an unknown one is an error).
+SECTIONS = (*joint_sections.SECTIONS, 'experiment')
+# What the experiments read of them: a section's keys (None: all of them).
+USED = {'control': None, 'loop': ('rate_hz',), 'plant': None, 'scenario': None,
+        'experiment': None}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,24 +74,41 @@ class ExperimentParams:
 class Setup:
     """Everything one experiment needs, validated."""
 
-    controller: ControllerParams
+    control: ControllerParams
     plant: PlantParams
     scenario: Scenario
     experiment: ExperimentParams
 
     @classmethod
     def from_config(cls, config):
-        """:raises ConfigError: naming `section.key` for any bad or unknown value."""
-        unknown = sorted(set(config) - set(SECTIONS))
-        if unknown:
-            raise ConfigError(f'unknown config section {unknown[0]!r} '
-                              f'(known: {", ".join(SECTIONS)})')
+        """Build from {section: {key: value}} (see :data:`SECTIONS`).
+
+        Every section given is validated, the unused ones too, so a file the nodes would
+        refuse is refused here.
+
+        :raises ConfigError: on an unknown section; naming `section.key` for any bad or
+            unknown value.
+        """
+        joint = joint_sections.joint_parameters(config, known=('experiment',))
         return cls(
-            controller=ControllerParams.from_mapping(config.get('controller')),
-            plant=PlantParams.from_mapping(config.get('plant')),
-            scenario=Scenario.from_mapping(config.get('scenario')),
+            control=joint.control, plant=joint.plant, scenario=joint.scenario,
             experiment=build_dataclass(ExperimentParams, config.get('experiment'),
                                        'experiment'))
+
+
+def ignored(config):
+    """The parts of {section: {key: value}} that the experiments do not use.
+
+    :returns: (sections, keys): section names, and `section.key` names of the sections
+        read in part (`loop.mode`, ...), each in the config's order
+    """
+    skipped_sections, skipped_keys = [], []
+    for section, body in config.items():
+        if section not in USED:
+            skipped_sections.append(section)
+        elif USED[section] is not None:
+            skipped_keys += [f'{section}.{key}' for key in body if key not in USED[section]]
+    return skipped_sections, skipped_keys
 
 
 def _run(args):
@@ -137,10 +164,10 @@ def _weight_response(setup, run):
 
 def table3(setup):
     """Table III (six fixed-Jc cases) and the proposed Kf schedule: tracking and weight."""
-    jn = setup.controller.jn_kgm2
-    ctrls = [setup.controller.replace(kf_mode='fixed', jc_fixed_kgm2=ratio * jn)
+    jn = setup.control.jn_kgm2
+    ctrls = [setup.control.replace(kf_mode='fixed', jc_fixed_kgm2=ratio * jn)
              for ratio in TABLE3_RATIOS]
-    ctrls.append(setup.controller.replace(kf_mode='schedule'))
+    ctrls.append(setup.control.replace(kf_mode='schedule'))
     jobs = [_tracking_job(setup, c) for c in ctrls] + [_weight_job(setup, c) for c in ctrls]
     runs = _pool_map(setup, jobs)
     tracks, weights = runs[:len(ctrls)], runs[len(ctrls):]
@@ -188,7 +215,7 @@ def contact(setup):
     ex = setup.experiment
     scenario = dataclasses.replace(setup.scenario, wall=True, wall_angle_rad=ex.contact_wall_rad)
     traj = contact_trajectory(ex)
-    base = setup.controller.replace(kf_mode='schedule')
+    base = setup.control.replace(kf_mode='schedule')
     arms = {
         'without': base.replace(ate_compensation=False, ate_in_impedance=False),
         'with': base.replace(ate_compensation=True, ate_in_impedance=True),
@@ -221,7 +248,7 @@ def friction(setup):
                          ex.friction_points)
     motor_speeds = [float(s) for s in np.concatenate([-speeds[::-1], speeds])]
     # Stiff position control (no compliance) so the joint holds its speed.
-    ctrl = setup.controller.replace(kf_mode='fixed', jc_fixed_kgm2=setup.controller.jc_max_kgm2)
+    ctrl = setup.control.replace(kf_mode='fixed', jc_fixed_kgm2=setup.control.jc_max_kgm2)
     scenario = dataclasses.replace(setup.scenario, wall=False, weight_mass_kg=0.0,
                                    gravity=False)
     duration = ex.friction_ramp_s + ex.friction_hold_s

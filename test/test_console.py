@@ -1,0 +1,69 @@
+"""The CLIs' one error path: one line on stderr, exit 2 on bad input, 130 on Ctrl-C."""
+
+import pytest
+
+from tsic_ros.console import note, one_line, run_cli
+from tsic_ros.exceptions import BagError, ConfigError
+
+
+def test_status_of_the_body_is_returned():
+    assert run_cli('tsic-x', lambda: 0) == 0
+    assert run_cli('tsic-x', lambda: None) == 0
+    assert run_cli('tsic-x', lambda a, b=0: a + b, 1, b=2) == 3
+
+
+@pytest.mark.parametrize('exc', [ConfigError('control.kp must be > 0'),
+                                 BagError('run.mcap: no such file')])
+def test_tsic_error_is_one_line_and_exit_2(capsys, exc):
+    def body():
+        print('partial output')
+        raise exc
+
+    assert run_cli('tsic-x', body) == 2
+    out, err = capsys.readouterr()
+    assert out == 'partial output\n'
+    assert err == f'tsic-x: error: {exc}\n'
+
+
+def test_a_multi_line_message_is_folded_to_one_line(capsys):
+    def body():
+        raise ConfigError('bad.yaml is not valid YAML: while scanning\n  in "bad.yaml", line 1')
+
+    assert run_cli('tsic-x', body) == 2
+    err = capsys.readouterr().err
+    assert err == ('tsic-x: error: bad.yaml is not valid YAML: while scanning '
+                   'in "bad.yaml", line 1\n')
+    assert one_line(ConfigError()) == 'ConfigError'
+
+
+def test_keyboard_interrupt_exits_130_quietly(capsys):
+    def body():
+        raise KeyboardInterrupt
+
+    assert run_cli('tsic-x', body) == 130
+    assert capsys.readouterr().err == ''
+
+
+def test_other_errors_are_bugs_and_keep_their_traceback():
+    def body():
+        raise ZeroDivisionError
+
+    with pytest.raises(ZeroDivisionError):
+        run_cli('tsic-x', body)
+
+
+def test_usage_errors_keep_argparse_exit_2():
+    import argparse
+
+    def body():
+        argparse.ArgumentParser(prog='tsic-x').parse_args(['--bogus'])
+
+    with pytest.raises(SystemExit) as info:
+        run_cli('tsic-x', body)
+    assert info.value.code == 2
+
+
+def test_note_is_one_line_on_stderr(capsys):
+    note('tsic-x', 'ignored: can')
+    out, err = capsys.readouterr()
+    assert (out, err) == ('', 'tsic-x: note: ignored: can\n')
