@@ -16,21 +16,19 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from tsic_ros import topics
+from tsic_ros.console import run_cli
 from tsic_ros.control.command import joint_points, joint_setpoint, trajectory_from_points
 from tsic_ros.control.joint_controller import STRUCTURAL, JointController
-from tsic_ros.control.params import ControllerParams
 from tsic_ros.exceptions import ConfigError, TsicError
-from tsic_ros.hal.can_config import CanConfig
 from tsic_ros.hal.drive import DriveLink
-from tsic_ros.hal.encoder import EncoderConfig
 from tsic_ros.nodes import messages, ros_params
 from tsic_ros.nodes.sample_publisher import SamplePublisher
-from tsic_ros.runtime.control_loop import ControlLoop, Follow, Hold, LoopConfig, Retune
-from tsic_ros.validation import build_dataclass
+from tsic_ros.runtime import sections
+from tsic_ros.runtime.control_loop import ControlLoop, Follow, Hold, Retune
 
-# The parameter sections of this node and their objects; `control.ts_s` is the loop's.
-SECTIONS = {'can': CanConfig, 'encoder': EncoderConfig, 'loop': LoopConfig,
-            'control': ControllerParams}
+# This node's parameter sections (runtime.sections builds them; `control.ts_s` is not a
+# parameter: it is the loop's period).
+SECTIONS = ('can', 'encoder', 'loop', 'control')
 # Sections that shape what configure opened: changed only while inactive.
 FIXED_WHILE_ACTIVE = ('loop.', 'can.', 'encoder.')
 
@@ -45,16 +43,16 @@ class ControllerNode(Node):
         self.declare_parameter('joint_name', 'tsic_joint', ros_params.descriptor(
             'joint_name', '', 'the joint this node drives (trajectories must name it)'))
         self._names = {
-            name: ros_params.declare_dataclass(self, name, cls(), skip=('ts_s',))
-            for name, cls in SECTIONS.items()}
+            name: ros_params.declare_dataclass(self, name, sections.SECTIONS[name](),
+                                               skip=('ts_s',))
+            for name in SECTIONS}
         # What the transitions own: configure opens the bus, the link and the sample
         # publishers, activate the loop; _release() gives all of them back.
         self._transport = None
         self._link = None
         self._samples = None
         self._loop = None
-        self._params = None
-        self._loop_config = None
+        self._joint = None
         self.rejected_inputs = 0
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
@@ -79,21 +77,15 @@ class ControllerNode(Node):
 
     # -- parameters --------------------------------------------------------------------
 
-    def _section(self, name, overrides=None):
-        return build_dataclass(SECTIONS[name], ros_params.read_section(
-            self, name, self._names[name], overrides), name)
-
     def _build(self, overrides=None):
-        """(ControllerParams, LoopConfig) from the parameters, with `overrides` applied.
+        """The node's :class:`~tsic_ros.runtime.sections.JointParameters`, from its
+        parameters with `overrides` ({full name: value}) applied.
 
         :raises ConfigError: naming the parameter.
         """
-        loop = self._section('loop', overrides)
-        control = ros_params.read_section(self, 'control', self._names['control'], overrides)
-        control['ts_s'] = loop.period_s
-        for name in ('can', 'encoder'):
-            self._section(name, overrides)
-        return build_dataclass(ControllerParams, control, 'control'), loop
+        return sections.joint_parameters({
+            name: ros_params.read_section(self, name, self._names[name], overrides)
+            for name in SECTIONS})
 
     def _validate_parameters(self, parameters):
         overrides = {p.name: p.value for p in parameters}
@@ -112,8 +104,8 @@ class ControllerNode(Node):
 
     def _apply_parameters(self, parameters):
         if self._loop is not None and self._loop.running:
-            self._params, _ = self._build()
-            self._loop.submit(Retune(self._params))
+            self._joint = self._build()
+            self._loop.submit(Retune(self._joint.control))
 
     # -- lifecycle ---------------------------------------------------------------------
 
@@ -124,32 +116,32 @@ class ControllerNode(Node):
         reason); the node stays unconfigured and holds nothing.
         """
         try:
-            self._params, self._loop_config = self._build()
-            self._transport = self._section('can').open()
-            self._link = DriveLink(self._transport, self._section('can').node_id,
-                                   max_missed_cycles=self._loop_config.max_missed_cycles,
-                                   expect_sensor=self._loop_config.expect_sensor)
-            self._samples = SamplePublisher(self, self.joint_name, self._params.n)
+            joint = self._joint = self._build()
+            self._transport = joint.can.open()
+            self._link = DriveLink(self._transport, joint.can.node_id,
+                                   max_missed_cycles=joint.loop.max_missed_cycles,
+                                   expect_sensor=joint.loop.expect_sensor)
+            self._samples = SamplePublisher(self, self.joint_name, joint.control.n)
         except TsicError as exc:
             self.get_logger().error(f'configure failed: {exc}')
             self._release()
             return TransitionCallbackReturn.FAILURE
         self.get_logger().info(
             f'configured: CAN {self._transport.name} node {self._link.node_id}, '
-            f'{self._loop_config.mode} at {self._loop_config.rate_hz:g} Hz')
+            f'{joint.loop.mode} at {joint.loop.rate_hz:g} Hz')
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state):
         """Start the loop thread at the ROS clock's present time (the drive is enabled by
         its first torque command). Never FAILURE: configure checked everything."""
-        encoder_m, encoder_l = self._section('encoder').encoders()
+        joint = self._joint
+        encoder_m, encoder_l = joint.encoder.encoders()
         self._link.reset_fault()
         self._samples.joint_name = self.joint_name
-        self._samples.ratio = self._params.n
+        self._samples.ratio = joint.control.n
         t0 = self.get_clock().now().nanoseconds * 1e-9
-        self._loop = ControlLoop(self._link, JointController(self._params), encoder_m,
-                                 encoder_l, self._loop_config, self._samples.publish, t0,
-                                 self._log)
+        self._loop = ControlLoop(self._link, JointController(joint.control), encoder_m,
+                                 encoder_l, joint.loop, self._samples.publish, t0, self._log)
         self._loop.start()
         self.get_logger().info('activated: control loop running')
         return super().on_activate(state)
@@ -255,10 +247,16 @@ class ControllerNode(Node):
 
 
 def main(args=None):
+    """Entry point of `tsic-controller` / `ros2 run tsic_ros controller`; the exit code."""
+    return run_cli('controller', _spin, args)
+
+
+def _spin(args):
     rclpy.init(args=args)
     node = None
     try:
-        node = ControllerNode()
+        with ros_params.parameter_errors():
+            node = ControllerNode()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

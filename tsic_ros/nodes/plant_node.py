@@ -16,17 +16,20 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 
+from tsic_ros import topics
+from tsic_ros.console import run_cli
 from tsic_ros.exceptions import ConfigError, TsicError
 from tsic_ros.hal.device import DeviceEndpoint
-from tsic_ros.hal.transport import CanTransport
-from tsic_ros import topics
+from tsic_ros.hal.virtual_drive import VirtualDrive
 from tsic_ros.nodes import messages, ros_params
-from tsic_ros.hal.virtual_drive import DriveConfig, VirtualDrive
 from tsic_ros.plant.actuator import Actuator
-from tsic_ros.plant.params import PlantParams, Scenario
-from tsic_ros.validation import build_dataclass
+from tsic_ros.runtime import sections
+from tsic_ros.runtime.control_loop import LoopConfig
+from tsic_ros.validation import ranges_of
 
-CAN_DEFAULTS = {'interface': 'virtual', 'channel': 'tsic0', 'node_id': 1}
+# This node's parameter sections (built by runtime.sections); `can` and `plant` are fixed
+# once it runs.
+SECTIONS = ('can', 'plant', 'scenario', 'drive')
 
 
 class PlantNode(Node):
@@ -34,32 +37,26 @@ class PlantNode(Node):
 
     def __init__(self, **kwargs):
         super().__init__('plant', **kwargs)
-        for key, value in CAN_DEFAULTS.items():
-            self.declare_parameter(f'can.{key}', value, ros_params.descriptor(
-                key, value, f'CAN {key} (python-can)', read_only=True))
+        rate_range = ranges_of(LoopConfig)['rate_hz']
         self.declare_parameter('rate_hz', 1000.0, ros_params.descriptor(
             'rate_hz', 1000.0, 'control rate: one period per SYNC; equal to the '
-            "controller's loop.rate_hz", 1.0, 20000.0, read_only=True))
+            "controller's loop.rate_hz", *rate_range, read_only=True))
         self.declare_parameter('publish_every', 1, ros_params.descriptor(
             'publish_every', 1, 'publish ground truth every N periods', 1, 100000))
         self.declare_parameter('publish_clock', True, ros_params.descriptor(
             'publish_clock', True, 'publish the simulated time on /clock every period'))
         self._names = {
-            'plant': ros_params.declare_dataclass(self, 'plant', PlantParams()),
-            'scenario': ros_params.declare_dataclass(self, 'scenario', Scenario()),
-            'drive': ros_params.declare_dataclass(self, 'drive', DriveConfig()),
-        }
-        self._classes = {'plant': PlantParams, 'scenario': Scenario, 'drive': DriveConfig}
-        sections = {name: self._section(name) for name in self._names}
-        can = {key: self.get_parameter(f'can.{key}').value for key in CAN_DEFAULTS}
-        self._transport = CanTransport(can['interface'], can['channel'])
-        endpoint = DeviceEndpoint(self._transport, int(can['node_id']))
+            name: ros_params.declare_dataclass(self, name, sections.SECTIONS[name]())
+            for name in SECTIONS}
+        joint = self._build()
         rate = self.get_parameter('rate_hz').value
-        self.actuator = Actuator(sections['plant'], sections['scenario'], 1.0 / rate)
-        self.drive = VirtualDrive(endpoint, self.actuator, sections['drive'], self._on_period)
+        self._transport = joint.can.open()
+        endpoint = DeviceEndpoint(self._transport, joint.can.node_id)
+        self.actuator = Actuator(joint.plant, joint.scenario, 1.0 / rate)
+        self.drive = VirtualDrive(endpoint, self.actuator, joint.drive, self._on_period)
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-        self._pub_truth = self.create_publisher(JointState, '/tsic/plant/ground_truth', qos)
-        self._pub_clock = self.create_publisher(Clock, '/clock', qos)
+        self._pub_truth = self.create_publisher(JointState, topics.GROUND_TRUTH, qos)
+        self._pub_clock = self.create_publisher(Clock, topics.CLOCK, qos)
         self._publish_every = self.get_parameter('publish_every').value
         self._publish_clock = self.get_parameter('publish_clock').value
         self.add_on_set_parameters_callback(self._validate)
@@ -67,28 +64,34 @@ class PlantNode(Node):
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._serve, name='tsic-plant', daemon=True)
         self._thread.start()
-        self.get_logger().info(f'plant on CAN {self._transport.name} node {can["node_id"]}, '
+        self.get_logger().info(f'plant on CAN {self._transport.name} node {joint.can.node_id}, '
                                f'{rate:g} Hz lockstep')
 
-    def _section(self, name, overrides=None):
-        values = ros_params.read_section(self, name, self._names[name], overrides)
-        return build_dataclass(self._classes[name], values, name)
+    def _build(self, overrides=None):
+        """:class:`~tsic_ros.runtime.sections.JointParameters` of this node's sections.
+
+        :raises ConfigError: naming the parameter.
+        """
+        return sections.joint_parameters({
+            name: ros_params.read_section(self, name, self._names[name], overrides)
+            for name in SECTIONS})
 
     def _validate(self, parameters):
         overrides = {p.name: p.value for p in parameters}
         try:
-            for name in self._names:
-                self._section(name, overrides)
-            if any(n.startswith('plant.') for n in overrides):
-                raise ConfigError('plant.* is fixed once the plant runs (restart the node)')
+            self._build(overrides)
+            fixed = [n for n in overrides if n.startswith(('plant.', 'can.'))]
+            if fixed:
+                raise ConfigError(f'{fixed[0]} is fixed once the plant runs (restart the node)')
         except ConfigError as exc:
             return SetParametersResult(successful=False, reason=str(exc))
         return SetParametersResult(successful=True)
 
     def _apply(self, parameters):
         # The actuator reads its scenario at the start of each period: a swap is atomic.
-        self.actuator.scenario = self._section('scenario')
-        self.drive.config = self._section('drive')
+        joint = self._build()
+        self.actuator.scenario = joint.scenario
+        self.drive.config = joint.drive
         self._publish_every = self.get_parameter('publish_every').value
         self._publish_clock = self.get_parameter('publish_clock').value
 
@@ -111,25 +114,32 @@ class PlantNode(Node):
                  act.tau_contact_nm, act.tau_s_nm)))
 
     def close(self):
+        """Stop answering SYNC and close the bus (idempotent): the drive goes silent."""
         self._stop.set()
         self._thread.join(2.0)
         self._transport.close()
 
+    def destroy_node(self):
+        self.close()
+        return super().destroy_node()
+
 
 def main(args=None):
+    """Entry point of `tsic-plant` / `ros2 run tsic_ros plant`; returns the exit code."""
+    return run_cli('plant', _spin, args)
+
+
+def _spin(args):
     rclpy.init(args=args)
     node = None
     try:
-        node = PlantNode()
+        with ros_params.parameter_errors():
+            node = PlantNode()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except TsicError as exc:
-        print(f'plant: error: {exc}', file=sys.stderr)
-        return 2
     finally:
         if node is not None:
-            node.close()
             node.destroy_node()
         rclpy.try_shutdown()
     return 0

@@ -6,10 +6,13 @@ dataclass's, so the node, the offline tools and the YAML files all reject the sa
 with the same message.
 """
 
+import contextlib
 import dataclasses
 
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.exceptions import ParameterException
 
+from tsic_ros.exceptions import ConfigError
 from tsic_ros.validation import ranges_of
 
 _UNITS = (
@@ -73,3 +76,16 @@ def read_section(node, prefix, names, overrides=None):
         full = f'{prefix}.{name}'
         values[name] = overrides[full] if full in overrides else node.get_parameter(full).value
     return values
+
+
+@contextlib.contextmanager
+def parameter_errors():
+    """Turn rclpy's parameter exceptions (a value outside its descriptor's range, a wrong
+    type) into :class:`~tsic_ros.exceptions.ConfigError`: one line for the user.
+
+    :raises ConfigError: naming the parameter.
+    """
+    try:
+        yield
+    except ParameterException as exc:
+        raise ConfigError(str(exc)) from None
