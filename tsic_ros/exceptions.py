@@ -31,3 +31,7 @@ class DriveFault(CanError):
 
 class BagError(TsicError):
     """A recording cannot be read or written; the message names the file."""
+
+
+class WaitTimeout(TsicError, TimeoutError):
+    """Something awaited did not happen in time; the message says what."""

@@ -15,16 +15,20 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from tsic_ros import topics
+from tsic_ros.exceptions import WaitTimeout
 from tsic_ros.nodes.controller_node import ControllerNode
 from tsic_ros.nodes.plant_node import PlantNode
 
 
 def wait_for(condition, timeout_s, what):
-    """Poll `condition` until true; raise TimeoutError naming `what` after `timeout_s`."""
+    """Poll `condition` until true.
+
+    :raises WaitTimeout: (a TimeoutError) naming `what` after `timeout_s`.
+    """
     deadline = time.monotonic() + timeout_s
     while not condition():
         if time.monotonic() > deadline:
-            raise TimeoutError(f'timed out after {timeout_s} s waiting for {what}')
+            raise WaitTimeout(f'timed out after {timeout_s} s waiting for {what}')
         time.sleep(0.01)
 
 

@@ -18,6 +18,7 @@ import sys
 import time
 
 from tsic_ros import topics
+from tsic_ros.console import run_cli
 from tsic_ros.exceptions import TsicError
 
 WALL_RAD = 1.6
@@ -125,13 +126,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     if args.interface != 'virtual' and not args.channel:
         parser.error('--channel is needed with a real interface (e.g. vcan0)')
-    try:
-        return run(args)
-    except (TsicError, TimeoutError) as exc:
-        print(f'\ntsic-demo: error: {exc}', file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        return 130
+    return run_cli('tsic-demo', run, args)
 
 
 if __name__ == '__main__':
