@@ -6,6 +6,8 @@ STAMP := $(VENV)/.setup-stamp
 # The venv is an ament prefix: rclpy finds its RMW and message packages through it.
 export AMENT_PREFIX_PATH := $(abspath $(VENV))
 export PYTHONDONTWRITEBYTECODE := 1
+# ROS 2 discovery stays on this host unless the caller says otherwise (SPEC §9).
+export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 
 .PHONY: setup demo test test-unit test-vcan bench clean
 

@@ -1,4 +1,4 @@
-"""Test-tree configuration: keep the real-vcan tests out of host runs.
+"""Test-tree configuration: discovery on this host, the real-vcan tests out of host runs.
 
 ``test/integration/vcan/`` needs a kernel with SocketCAN and a ``vcan0`` link; it is only
 collected when ``TSIC_VCAN_GUEST=1`` (set by ``test/vcan_vm/run.py``, which provides that
@@ -6,5 +6,9 @@ bus).  On the host, ``test/integration/test_vcan_suite.py`` runs it through the 
 """
 
 import os
+
+# Nothing a test starts talks to the network: ROS 2 discovery stays on this host (SPEC §9),
+# for the nodes of this process and for every child process started from it.
+os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 
 collect_ignore = [] if os.environ.get('TSIC_VCAN_GUEST') == '1' else ['integration/vcan']

@@ -20,10 +20,14 @@ _ENTRIES = {
 
 
 def ensure_ament_prefix():
-    """Make the running Python's prefix an ament prefix, as the PyPI ROS wheels need.
+    """Make the running Python's prefix an ament prefix, as the PyPI ROS wheels need, and
+    keep ROS 2 discovery on this host unless the user chose otherwise.
 
     A sourced ROS workspace keeps its own AMENT_PREFIX_PATH; only a plain venv is added.
+    A default rclpy node sends DDS discovery out of the network interface (SPEC §9):
+    `ROS_AUTOMATIC_DISCOVERY_RANGE=SUBNET` (or `SYSTEM_DEFAULT`) opens it again.
     """
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     prefixes = [p for p in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p]
     marker = os.path.join(sys.prefix, 'share', 'ament_index')
     if sys.prefix not in prefixes and os.path.isdir(marker):
