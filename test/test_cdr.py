@@ -18,7 +18,8 @@ from sensor_msgs.msg import JointState
 from test_bag_writer import CS_LABELS, GT_LABELS, JOINT_STATE, T0_NS, WRENCH
 from tsic_ros.bag import cdr
 from tsic_ros.analysis.analyze_cli import main as analyze_main
-from tsic_ros.bag.reader import SERIES, BagReader, load_run
+from tsic_ros.bag.reader import BagReader
+from tsic_ros.bag.run import SERIES, load_run
 from tsic_ros.bag.writer import BagWriter, message_definition
 from tsic_ros.analysis.metrics import RUN_FIELDS, run_metrics
 from tsic_ros.exceptions import BagError

@@ -21,9 +21,9 @@ import math
 import os
 import sys
 
+from tsic_ros import topics
 from tsic_ros.analysis import metrics
-from tsic_ros.bag.reader import (
-    TOPIC_CONTROLLER_STATE, TOPIC_TORQUE_SENSOR, load_run)
+from tsic_ros.bag.run import load_run
 from tsic_ros.exceptions import TsicError
 
 PROG = 'tsic-analyze'
@@ -131,7 +131,7 @@ def _fields(args):
 
 
 def _analyze(args):
-    run = load_run(args.bag, require=(TOPIC_CONTROLLER_STATE,), fields=_fields(args))
+    run = load_run(args.bag, require=(topics.CONTROLLER_STATE,), fields=_fields(args))
     result = _single_result(run, args)
     if args.plot:
         from tsic_ros.analysis import plots
@@ -147,7 +147,7 @@ def _analyze(args):
 
 
 def _compare(args):
-    need = (TOPIC_CONTROLLER_STATE, TOPIC_TORQUE_SENSOR)
+    need = (topics.CONTROLLER_STATE, topics.TORQUE_SENSOR)
     run_a = load_run(args.bag_a, require=need, fields=_fields(args))
     run_b = load_run(args.bag_b, require=need, fields=_fields(args))
     out = metrics.compare(run_a, run_b, args.onset_threshold, args.kf_fraction)

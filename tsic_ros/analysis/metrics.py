@@ -2,7 +2,7 @@
 
 Units: angles rad, torques Nm (load side), times s unless a name ends in `_ns`
 (integer nanoseconds, used for exact stamp matching). A run's series are the dict of
-arrays that :func:`tsic_ros.bag.reader.load_run` returns:
+arrays that :func:`tsic_ros.bag.run.load_run` returns:
 
 - `controller_state`: `t_ns` and one array per label (`theta_cmd_rad`, `theta_l_rad`,
   `theta_m_rad`, `Kf`, `tau_ext_nm`, ...),

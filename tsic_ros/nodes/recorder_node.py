@@ -37,25 +37,22 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from tsic_ros.bag.reader import (
-    TOPIC_CONTROLLER_STATE, TOPIC_DIAGNOSTICS, TOPIC_EXTERNAL_TORQUE, TOPIC_GROUND_TRUTH,
-    TOPIC_JOINT_STATES, TOPIC_TORQUE_SENSOR)
+from tsic_ros import topics
 from tsic_ros.bag.writer import (
     COMPRESSIONS, DEFAULT_CHUNK_SIZE, BagWriter, starts_with_header)
 from tsic_ros.exceptions import ConfigError, TsicError
 
 NODE_NAME = 'recorder'
-DEFAULT_TOPICS = [TOPIC_JOINT_STATES, TOPIC_TORQUE_SENSOR, TOPIC_EXTERNAL_TORQUE,
-                  TOPIC_CONTROLLER_STATE, TOPIC_GROUND_TRUTH]
+DEFAULT_TOPICS = list(topics.RECORDED)
 # The contract's types: these topics are subscribed at once, before any publisher shows up,
 # so that the first messages are recorded too. Other topics wait for discovery.
 KNOWN_TYPES = {
-    TOPIC_JOINT_STATES: 'sensor_msgs/msg/JointState',
-    TOPIC_TORQUE_SENSOR: 'geometry_msgs/msg/WrenchStamped',
-    TOPIC_EXTERNAL_TORQUE: 'geometry_msgs/msg/WrenchStamped',
-    TOPIC_CONTROLLER_STATE: 'sensor_msgs/msg/JointState',
-    TOPIC_GROUND_TRUTH: 'sensor_msgs/msg/JointState',
-    TOPIC_DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray',
+    topics.JOINT_STATES: 'sensor_msgs/msg/JointState',
+    topics.TORQUE_SENSOR: 'geometry_msgs/msg/WrenchStamped',
+    topics.EXTERNAL_TORQUE: 'geometry_msgs/msg/WrenchStamped',
+    topics.CONTROLLER_STATE: 'sensor_msgs/msg/JointState',
+    topics.GROUND_TRUTH: 'sensor_msgs/msg/JointState',
+    topics.DIAGNOSTICS: 'diagnostic_msgs/msg/DiagnosticArray',
 }
 DISCOVERY_PERIOD_S = 0.5
 WAIT_TIMEOUT_NS = 200_000_000  # the recording thread wakes at least this often (ns)
@@ -196,17 +193,17 @@ class RecorderNode(Node):
         if compression not in COMPRESSIONS:
             raise ConfigError(f"parameter compression: {compression!r} is not one of "
                               f"{', '.join(sorted(COMPRESSIONS))}")
-        topics = []
+        recorded = []
         for name in list(get('topics').value or []) + (
-                [TOPIC_DIAGNOSTICS] if get('record_diagnostics').value else []):
+                [topics.DIAGNOSTICS] if get('record_diagnostics').value else []):
             try:
                 resolved = self.resolve_topic_name(str(name))
             except Exception:
                 raise ConfigError(f'parameter topics: {name!r} is not a valid topic name') \
                     from None
-            if resolved not in topics:
-                topics.append(resolved)
-        if not topics:
+            if resolved not in recorded:
+                recorded.append(resolved)
+        if not recorded:
             raise ConfigError('parameter topics: no topic to record')
         max_size = int(get('max_bag_size_bytes').value)
         if 0 < max_size < MIN_SPLIT_SIZE:
@@ -223,7 +220,7 @@ class RecorderNode(Node):
                 bag_path = os.path.join(get('output_dir').value or '.', f'{stamp}_{suffix}')
                 suffix += 1
         return {
-            'topics': topics,
+            'topics': recorded,
             'bag_path': bag_path,
             'compression': compression,
             'max_bag_size_bytes': max_size,

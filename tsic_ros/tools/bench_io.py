@@ -26,9 +26,11 @@ import subprocess
 import sys
 import time
 
-TOPICS = ('/joint_states', '/tsic/torque_sensor', '/tsic/external_torque',
-          '/tsic/controller_state')
-GROUND_TRUTH = '/tsic/plant/ground_truth'
+from tsic_ros import topics
+
+# What the publisher stands in for: the controller's four topics.
+PUBLISHED = (topics.JOINT_STATES, topics.TORQUE_SENSOR, topics.EXTERNAL_TORQUE,
+             topics.CONTROLLER_STATE)
 T0_NS = 1_700_000_000 * 1_000_000_000
 _STAMP = struct.Struct('<iI')
 
@@ -136,25 +138,24 @@ def _sentinels(n, base):
 
 def templates():
     """{topic: (type, Template)} of the five recorded topics, built as the nodes build them."""
-    from tsic_ros import topics
     from tsic_ros.nodes import messages
 
     stamp = messages.time_msg(0.0)
     out = {}
     s = _sentinels(3, 987654.0)
-    out['/joint_states'] = ('sensor_msgs/msg/JointState', Template(
+    out[topics.JOINT_STATES] = ('sensor_msgs/msg/JointState', Template(
         messages.joint_state(stamp, 'tsic_joint', *s), s))
     s = _sentinels(1, 876543.0)
-    out['/tsic/torque_sensor'] = ('geometry_msgs/msg/WrenchStamped', Template(
+    out[topics.TORQUE_SENSOR] = ('geometry_msgs/msg/WrenchStamped', Template(
         messages.wrench_z(stamp, 'tsic_joint', s[0]), s))
     s = _sentinels(1, 765432.0)
-    out['/tsic/external_torque'] = ('geometry_msgs/msg/WrenchStamped', Template(
+    out[topics.EXTERNAL_TORQUE] = ('geometry_msgs/msg/WrenchStamped', Template(
         messages.wrench_z(stamp, 'tsic_joint', s[0]), s))
     s = _sentinels(len(topics.CONTROLLER_STATE_LABELS), 654321.0)
-    out['/tsic/controller_state'] = ('sensor_msgs/msg/JointState', Template(
+    out[topics.CONTROLLER_STATE] = ('sensor_msgs/msg/JointState', Template(
         messages.labelled(stamp, topics.CONTROLLER_STATE_LABELS, s), s))
     s = _sentinels(len(topics.GROUND_TRUTH_LABELS), 543210.0)
-    out[GROUND_TRUTH] = ('sensor_msgs/msg/JointState', Template(
+    out[topics.GROUND_TRUTH] = ('sensor_msgs/msg/JointState', Template(
         messages.labelled(stamp, topics.GROUND_TRUTH_LABELS, s), s))
     return out
 
@@ -175,7 +176,7 @@ def _publisher_main(config):
              'geometry_msgs/msg/WrenchStamped': WrenchStamped}
     built = templates()
     pubs = []
-    for topic in TOPICS:
+    for topic in PUBLISHED:
         type_name, template = built[topic]
         pubs.append((node.create_publisher(kinds[type_name], topic, qos), template.buffer))
     deadline = time.monotonic() + config['match_timeout_s']
@@ -222,7 +223,7 @@ def _bag_counts_by_stage(path):
     from tsic_ros.bag.reader import BagReader
 
     counts = {}
-    wanted = frozenset(TOPICS)
+    wanted = frozenset(PUBLISHED)
     reader = BagReader(path)
     for topic, _, data in reader.messages(raw=True):
         if topic in wanted and len(data) >= 12:
@@ -279,7 +280,7 @@ def recorder_figures(workdir, rates, stage_s, pause_s, env, match_timeout_s=60.0
                if usage['cpu_s'] and usage['cpu_s'] > 0 else math.nan,
                'note': 'the recorder CPU time includes its start-up and idle waits',
                'truncated_files': truncated,
-               'topics': list(TOPICS), 'publisher_qos': 'reliable, keep last 1000'}
+               'topics': list(PUBLISHED), 'publisher_qos': 'reliable, keep last 1000'}
     return best, details
 
 
@@ -317,11 +318,11 @@ def _series(rate_hz):
                           run['tau_ext_true_nm'], run['tau_contact_nm'], run['tau_s_nm']])
     js = np.column_stack([run['theta_l_rad'], omega_l, n * run['tau_m_nm']])
     return {
-        '/joint_states': [tuple(r) for r in js.tolist()],
-        '/tsic/torque_sensor': [(x,) for x in run['tau_sensor_nm'].tolist()],
-        '/tsic/external_torque': [(x,) for x in run['tau_ext_hat_nm'].tolist()],
-        '/tsic/controller_state': [tuple(r) for r in cs.tolist()],
-        GROUND_TRUTH: [tuple(r) for r in gt.tolist()],
+        topics.JOINT_STATES: [tuple(r) for r in js.tolist()],
+        topics.TORQUE_SENSOR: [(x,) for x in run['tau_sensor_nm'].tolist()],
+        topics.EXTERNAL_TORQUE: [(x,) for x in run['tau_ext_hat_nm'].tolist()],
+        topics.CONTROLLER_STATE: [tuple(r) for r in cs.tolist()],
+        topics.GROUND_TRUTH: [tuple(r) for r in gt.tolist()],
     }
 
 
@@ -331,18 +332,18 @@ def generate_bag(path, duration_s, rate_hz=1000.0):
 
     built = templates()
     series = _series(rate_hz)
-    topics = list(built)
-    rows = [series[t] for t in topics]
-    renders = [built[t][1].render for t in topics]
+    names = list(built)
+    rows = [series[t] for t in names]
+    renders = [built[t][1].render for t in names]
     period = len(rows[0])
     dt_ns = int(round(1e9 / rate_hz))
     cycles = int(round(duration_s * rate_hz))
     t0 = time.perf_counter()
     with BagWriter(path) as writer:
-        for topic in topics:
+        for topic in names:
             writer.add_topic(topic, built[topic][0])
         write = writer.write
-        jobs = list(zip(topics, renders, rows))
+        jobs = list(zip(names, renders, rows))
         for k in range(cycles):
             stamp = T0_NS + k * dt_ns
             log = stamp + 50_000
