@@ -2,7 +2,7 @@
 
 import pytest
 
-from tsic_ros.console import note, one_line, run_cli
+from tsic_ros.console import ArgumentParser, note, one_line, run_cli
 from tsic_ros.exceptions import BagError, ConfigError
 
 
@@ -67,3 +67,22 @@ def test_note_is_one_line_on_stderr(capsys):
     note('tsic-x', 'ignored: can')
     out, err = capsys.readouterr()
     assert (out, err) == ('', 'tsic-x: note: ignored: can\n')
+
+
+def test_usage_error_from_the_parser_is_one_line(capsys):
+    def body():
+        parser = ArgumentParser(prog='tsic-x')
+        parser.add_argument('--n', type=int)
+        parser.parse_args(['--n', 'many'])
+
+    assert run_cli('tsic-x', body) == 2
+    err = capsys.readouterr().err
+    assert err.count('\n') == 1 and err.startswith('tsic-x: error: argument --n')
+    assert err.endswith('(see tsic-x --help)\n')
+
+
+def test_os_error_names_the_file(capsys, tmp_path):
+    missing = tmp_path / 'no' / 'such' / 'dir' / 'f.png'
+
+    assert run_cli('tsic-x', lambda: open(missing, 'w')) == 2
+    assert capsys.readouterr().err == f'tsic-x: error: {missing}: No such file or directory\n'

@@ -9,6 +9,10 @@ class TsicError(Exception):
     """Base of every error raised on purpose by tsic_ros."""
 
 
+class UsageError(TsicError):
+    """A command line that the command cannot take; the message says what is wrong."""
+
+
 class ConfigError(TsicError, ValueError):
     """A parameter or configuration value is invalid; the message names it."""
 

@@ -15,30 +15,16 @@ Bad input (missing path, not MCAP, empty bag, needed topics missing) prints one 
 stderr and exits with 2.
 """
 
-import argparse
 import json
 import math
-import os
 import sys
 
 from tsic_ros import topics
 from tsic_ros.analysis import metrics
 from tsic_ros.bag.run import load_run
-from tsic_ros.exceptions import TsicError
+from tsic_ros.console import ArgumentParser, run_cli
 
 PROG = 'tsic-analyze'
-EXIT_BAD_INPUT = 2
-
-
-class _UsageError(Exception):
-    pass
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse that reports a usage error in one line instead of usage + message."""
-
-    def error(self, message):
-        raise _UsageError(message)
 
 
 def _common(parser):
@@ -57,11 +43,11 @@ def _common(parser):
 
 
 def _parsers():
-    single = _Parser(prog=PROG, description='Metrics and figures of a recorded run.')
+    single = ArgumentParser(prog=PROG, description='Metrics and figures of a recorded run.')
     single.add_argument('bag', help='bag directory or .mcap file')
     _common(single)
-    pair = _Parser(prog=f'{PROG} compare',
-                   description='Compare a baseline run A with a run B.')
+    pair = ArgumentParser(prog=f'{PROG} compare',
+                          description='Compare a baseline run A with a run B.')
     pair.add_argument('bag_a', metavar='A', help='baseline bag')
     pair.add_argument('bag_b', metavar='B', help='bag of the run to compare (e.g. with '
                                                  'backlash compensation)')
@@ -182,29 +168,14 @@ def _compare(args):
 
 def main(argv=None):
     """Entry point of `tsic-analyze`; returns the exit code."""
-    argv = list(sys.argv[1:] if argv is None else argv)
+    return run_cli(PROG, _main, list(sys.argv[1:] if argv is None else argv))
+
+
+def _main(argv):
     single, pair = _parsers()
-    try:
-        if argv and argv[0] == 'compare':
-            args = pair.parse_args(argv[1:])
-            return _compare(args)
-        args = single.parse_args(argv)
-        return _analyze(args)
-    except _UsageError as err:
-        print(f'{PROG}: error: {err} (see {PROG} --help)', file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except TsicError as err:
-        print(f'{PROG}: {err}', file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except BrokenPipeError:  # `tsic-analyze BAG | head`: the reader left, nothing to say
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 0
-    except OSError as err:  # e.g. --plot DIR not writable
-        name = f' {err.filename}' if getattr(err, 'filename', None) else ''
-        print(f'{PROG}:{name} {err.strerror or err}', file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except KeyboardInterrupt:
-        return 130
+    if argv and argv[0] == 'compare':
+        return _compare(pair.parse_args(argv[1:]))
+    return _analyze(single.parse_args(argv))
 
 
 if __name__ == '__main__':

@@ -40,7 +40,9 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from tsic_ros import topics
 from tsic_ros.bag.writer import (
     COMPRESSIONS, DEFAULT_CHUNK_SIZE, BagWriter, starts_with_header)
+from tsic_ros.console import run_cli
 from tsic_ros.exceptions import ConfigError, TsicError
+from tsic_ros.nodes import ros_params
 
 NODE_NAME = 'recorder'
 DEFAULT_TOPICS = list(topics.RECORDED)
@@ -410,18 +412,21 @@ def _never_called(_msg):
 
 
 def main(args=None):
-    """Entry point of `tsic-recorder` / `ros2 run tsic_ros recorder`; returns the exit code."""
+    """Entry point of `tsic-recorder` / `ros2 run tsic_ros recorder`; returns the exit code
+    (2 on bad input, 1 if writing failed)."""
+    return run_cli(NODE_NAME, _spin, args)
+
+
+def _spin(args):
     rclpy.init(args=args)
     node = None
     code = 0
     try:
-        node = RecorderNode()
+        with ros_params.parameter_errors():
+            node = RecorderNode()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except TsicError as err:  # bad parameter, bag path exists: one line, no traceback
-        print(f'{NODE_NAME}: {err}', file=sys.stderr)
-        code = 2
     finally:
         if node is not None:
             node.destroy_node()

@@ -5,19 +5,18 @@
 experiments do not use is listed at `--verbose`.
 """
 
-import argparse
 import json
 import sys
 
 from tsic_ros.config import apply_overrides, load_file
-from tsic_ros.console import note, run_cli
+from tsic_ros.console import ArgumentParser, note, run_cli
 
 PROG = 'tsic-experiment'
 NAMES = ('friction', 'table3', 'contact')
 
 
 def build_parser():
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog=PROG,
         description='Reproduce the paper\'s experiments on the virtual actuator (SPEC §8).')
     parser.add_argument('experiment', choices=NAMES + ('all',))
@@ -115,7 +114,6 @@ def run(args):
 
 
 def main(argv=None):
-    # argparse exits 2 on a usage error by itself; run_cli gives bad input the same status.
     return run_cli(PROG, lambda: run(build_parser().parse_args(argv)))
 
 

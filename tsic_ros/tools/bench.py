@@ -25,7 +25,6 @@ trust medians, compare timer figures only with their floor, and read `host.steal
 for the test suite.
 """
 
-import argparse
 import dataclasses
 import json
 import math
@@ -36,6 +35,10 @@ import sys
 import tempfile
 import time
 import traceback
+from argparse import SUPPRESS
+
+from tsic_ros.console import ArgumentParser, run_cli
+from tsic_ros.exceptions import UsageError
 
 PROG = 'tsic-bench'
 SECTIONS = ('calibration', 'step', 'plant', 'sim', 'lockstep', 'profile', 'timer', 'recorder',
@@ -82,21 +85,12 @@ TARGETS = {
 }
 
 
-class _UsageError(Exception):
-    pass
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):
-        raise _UsageError(message)
-
-
 def _parser():
-    p = _Parser(prog=PROG, description='Measure and report the package\'s performance.')
+    p = ArgumentParser(prog=PROG, description='Measure and report the package\'s performance.')
     p.add_argument('--json', action='store_true', help='print one JSON object on stdout')
     p.add_argument('--quick', action='store_true',
                    help='shorter runs (timer 5 s per rate, 60 s analysis bag)')
-    p.add_argument('--scale', choices=sorted(SCALES), help=argparse.SUPPRESS)
+    p.add_argument('--scale', choices=sorted(SCALES), help=SUPPRESS)
     p.add_argument('--only', metavar='SECTIONS',
                    help=f'comma-separated subset of: {",".join(SECTIONS)}')
     p.add_argument('--timer-duration', type=float, metavar='S',
@@ -429,27 +423,26 @@ def table(result):
 
 
 def main(argv=None):
-    argv = sys.argv[1:] if argv is None else argv
-    try:
-        args = _parser().parse_args(argv)
-        name = args.scale or os.environ.get('TSIC_BENCH_SCALE') or (
-            'quick' if args.quick else 'full')
-        if name not in SCALES:
-            raise _UsageError(f'unknown scale {name!r} (TSIC_BENCH_SCALE)')
-        sections = SECTIONS
-        if args.only:
-            sections = tuple(s.strip() for s in args.only.split(',') if s.strip())
-            unknown = [s for s in sections if s not in SECTIONS]
-            if unknown:
-                raise _UsageError(f'unknown section {unknown[0]!r} (known: '
-                                  f'{", ".join(SECTIONS)})')
-        for value, what in ((args.timer_duration, '--timer-duration'),
-                            (args.analyze_duration, '--analyze-duration')):
-            if value is not None and not value > 0:
-                raise _UsageError(f'{what} must be > 0')
-    except _UsageError as exc:
-        print(f'{PROG}: {exc}', file=sys.stderr)
-        return 2
+    """Entry point of `tsic-bench`; returns the exit code (1 if a figure failed)."""
+    return run_cli(PROG, _main, sys.argv[1:] if argv is None else argv)
+
+
+def _main(argv):
+    args = _parser().parse_args(argv)
+    name = args.scale or os.environ.get('TSIC_BENCH_SCALE') or (
+        'quick' if args.quick else 'full')
+    if name not in SCALES:
+        raise UsageError(f'unknown scale {name!r} (TSIC_BENCH_SCALE)')
+    sections = SECTIONS
+    if args.only:
+        sections = tuple(s.strip() for s in args.only.split(',') if s.strip())
+        unknown = [s for s in sections if s not in SECTIONS]
+        if unknown:
+            raise UsageError(f'unknown section {unknown[0]!r} (known: {", ".join(SECTIONS)})')
+    for value, what in ((args.timer_duration, '--timer-duration'),
+                        (args.analyze_duration, '--analyze-duration')):
+        if value is not None and not value > 0:
+            raise UsageError(f'{what} must be > 0')
     result = run(SCALES[name], sections, args.timer_duration, args.analyze_duration,
                  args.workdir, not args.no_realtime)
     if args.json:
