@@ -15,7 +15,7 @@ encoded (FrameError: NaN or beyond the signal range; saturate before sending).
 """
 
 import time
-from typing import Dict, NamedTuple, Optional, Union
+from typing import Callable, Dict, NamedTuple, Optional, Union
 
 from tsic_ros.exceptions import ConfigError, FrameError, TransportError
 from tsic_ros.hal import codec
@@ -94,12 +94,16 @@ class DriveLink:
     :param max_status_age_cycles: supervise the heartbeat: ``status_stale`` when no
         DRIVE_STATUS arrived for more than this many cycles (None: not supervised).
         Counted in cycles, not seconds, so it holds in lockstep simulation too.
+    :param on_sent: called (no arguments) after every frame this link sends: the drive end
+        of an in-process bus (``VirtualDrive.serve_pending``) answers there, in this
+        thread, so a lockstep cycle needs no hand-off to another thread. None on a real bus.
     :raises ConfigError: for an invalid node id or limits.
     """
 
     def __init__(self, transport: CanTransport, node_id: int, *, max_missed_cycles: int = 3,
                  expect_sensor: bool = True,
-                 max_status_age_cycles: Optional[int] = None) -> None:
+                 max_status_age_cycles: Optional[int] = None,
+                 on_sent: Optional[Callable[[], object]] = None) -> None:
         codec.check_node_id(node_id)
         _check_count('max_missed_cycles', max_missed_cycles)
         if max_status_age_cycles is not None:
@@ -110,6 +114,7 @@ class DriveLink:
         self._max_missed = max_missed_cycles
         self._expect_sensor = bool(expect_sensor)
         self._max_status_age = max_status_age_cycles
+        self._on_sent = on_sent
         self._ids = dict(codec.node_table(node_id))  # plain dict: the fastest lookup
         self._cmd_id = codec.torque_cmd_id(node_id)
         self._counter = 0xFF  # so that the first SYNC carries 0
@@ -263,6 +268,8 @@ class DriveLink:
 
     def _send(self, arbitration_id: int, data: bytes) -> bool:
         if self.transport.try_send(arbitration_id, data):
+            if self._on_sent is not None:
+                self._on_sent()
             return True
         self.counters.send_failures += 1
         return False

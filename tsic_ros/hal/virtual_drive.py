@@ -67,6 +67,19 @@ class VirtualDrive:
             self._on_command(event)
         return event
 
+    def serve_pending(self):
+        """Act on every SYNC and TORQUE_CMD already waiting, without waiting for more.
+
+        The drive end of an in-process lockstep: the controller's link calls it after each
+        frame it sends (`DriveLink(on_sent=...)`), so both run in one thread.
+
+        :returns: how many frames were handled.
+        """
+        handled = 0
+        while self.serve_one(0) is not None:
+            handled += 1
+        return handled
+
     def _on_sync(self, counter):
         cfg = self.config
         if self.state == DriveState.ENABLED:

@@ -34,10 +34,15 @@ FIXED_WHILE_ACTIVE = ('loop.', 'can.', 'encoder.')
 
 
 class ControllerNode(Node):
-    """Lifecycle node `controller`; parameters in config/controller.yaml."""
+    """Lifecycle node `controller`; parameters in config/controller.yaml.
 
-    def __init__(self, **kwargs):
+    :param drive_peer: the drive end of an in-process bus, called after each frame the
+        loop sends (`PlantNode.serve_pending`); None for a drive elsewhere.
+    """
+
+    def __init__(self, drive_peer=None, **kwargs):
         super().__init__('controller', **kwargs)
+        self._drive_peer = drive_peer
         self.declare_parameter('autostart', False, ros_params.descriptor(
             'autostart', False, 'configure and activate on start-up'))
         self.declare_parameter('joint_name', 'tsic_joint', ros_params.descriptor(
@@ -120,7 +125,8 @@ class ControllerNode(Node):
             self._transport = joint.can.open()
             self._link = DriveLink(self._transport, joint.can.node_id,
                                    max_missed_cycles=joint.loop.max_missed_cycles,
-                                   expect_sensor=joint.loop.expect_sensor)
+                                   expect_sensor=joint.loop.expect_sensor,
+                                   on_sent=self._drive_peer)
             self._samples = SamplePublisher(self, self.joint_name, joint.control.n)
         except TsicError as exc:
             self.get_logger().error(f'configure failed: {exc}')

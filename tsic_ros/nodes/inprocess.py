@@ -9,7 +9,7 @@ import threading
 import time
 
 import rclpy
-from rclpy.executors import MultiThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
@@ -70,17 +70,23 @@ class InProcessRig:
         can = {'can.interface': interface, 'can.channel': self.channel}
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
-        self.plant = PlantNode(context=self.context,
+        # On the in-process bus the plant answers in the loop's thread (see PlantNode).
+        inline = interface == 'virtual'
+        self.plant = PlantNode(serve_thread=not inline, context=self.context,
                                parameter_overrides=_params({**can, **(plant or {})}))
-        self.controller = ControllerNode(context=self.context, parameter_overrides=_params({
-            **can, 'loop.mode': 'free_run', 'autostart': True, 'use_sim_time': True,
-            **(controller or {})}))
+        self.controller = ControllerNode(
+            drive_peer=self.plant.serve_pending if inline else None, context=self.context,
+            parameter_overrides=_params({
+                **can, 'loop.mode': 'free_run', 'autostart': True, 'use_sim_time': True,
+                **(controller or {})}))
         self.probe = rclpy.create_node('rig_probe', context=self.context)
         self.traj_pub = self.probe.create_publisher(
             JointTrajectory, _of(self.controller, topics.TRAJECTORY), 10)
         self.setpoint_pub = self.probe.create_publisher(
             JointState, _of(self.controller, topics.SETPOINT), 10)
-        self.executor = MultiThreadedExecutor(num_threads=2, context=self.context)
+        # One executor thread is all the callbacks need (the loop and the plant do not run
+        # in it); more threads would only compete with the loop for the GIL.
+        self.executor = SingleThreadedExecutor(context=self.context)
         for node in (self.plant, self.controller, self.probe):
             self.executor.add_node(node)
         self._spin = threading.Thread(target=self.executor.spin, daemon=True)

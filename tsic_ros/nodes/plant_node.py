@@ -33,9 +33,16 @@ SECTIONS = ('can', 'plant', 'scenario', 'drive')
 
 
 class PlantNode(Node):
-    """Node `plant`; parameters in config/plant.yaml."""
+    """Node `plant`; parameters in config/plant.yaml.
 
-    def __init__(self, **kwargs):
+    :param serve_thread: answer the bus from a thread of its own (a process of its own,
+        or any real bus). False when the controller is in the same process on a `virtual`
+        bus: it then calls :meth:`serve_pending` after each frame it sends, and the
+        lockstep runs in one thread (two threads handing frames to each other wait on
+        each other's wake-ups and on the GIL).
+    """
+
+    def __init__(self, serve_thread=True, **kwargs):
         super().__init__('plant', **kwargs)
         rate_range = ranges_of(LoopConfig)['rate_hz']
         self.declare_parameter('rate_hz', 1000.0, ros_params.descriptor(
@@ -44,7 +51,12 @@ class PlantNode(Node):
         self.declare_parameter('publish_every', 1, ros_params.descriptor(
             'publish_every', 1, 'publish ground truth every N periods', 1, 100000))
         self.declare_parameter('publish_clock', True, ros_params.descriptor(
-            'publish_clock', True, 'publish the simulated time on /clock every period'))
+            'publish_clock', True, 'publish the simulated time on /clock'))
+        # Nothing needs a tick every period: the controller stamps its messages with its
+        # own loop time, and ROS time (its timers, its activation time, the recorder's
+        # receive time) needs ~10 ms. Each tick wakes every executor with use_sim_time.
+        self.declare_parameter('clock_every', 10, ros_params.descriptor(
+            'clock_every', 10, 'publish /clock every N periods (10 ms at 1 kHz)', 1, 100000))
         self._names = {
             name: ros_params.declare_dataclass(self, name, sections.SECTIONS[name]())
             for name in SECTIONS}
@@ -57,13 +69,15 @@ class PlantNode(Node):
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         self._pub_truth = self.create_publisher(JointState, topics.GROUND_TRUTH, qos)
         self._pub_clock = self.create_publisher(Clock, topics.CLOCK, qos)
-        self._publish_every = self.get_parameter('publish_every').value
-        self._publish_clock = self.get_parameter('publish_clock').value
+        self._read_rates()
         self.add_on_set_parameters_callback(self._validate)
         self.add_post_set_parameters_callback(self._apply)
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._serve, name='tsic-plant', daemon=True)
-        self._thread.start()
+        self._thread = None
+        if serve_thread:
+            self._thread = threading.Thread(target=self._serve, name='tsic-plant',
+                                            daemon=True)
+            self._thread.start()
         self.get_logger().info(f'plant on CAN {self._transport.name} node {joint.can.node_id}, '
                                f'{rate:g} Hz lockstep')
 
@@ -92,8 +106,7 @@ class PlantNode(Node):
         joint = self._build()
         self.actuator.scenario = joint.scenario
         self.drive.config = joint.drive
-        self._publish_every = self.get_parameter('publish_every').value
-        self._publish_clock = self.get_parameter('publish_clock').value
+        self._read_rates()
 
     def _serve(self):
         try:
@@ -103,11 +116,28 @@ class PlantNode(Node):
             if not self._stop.is_set():
                 self.get_logger().error(f'plant stopped: {exc}')
 
+    def _read_rates(self):
+        get = self.get_parameter
+        self._publish_every = get('publish_every').value
+        self._clock_every = get('clock_every').value if get('publish_clock').value else 0
+
+    def serve_pending(self):
+        """Answer every frame already on the bus, in the caller's thread (see
+        `serve_thread`); nothing once the plant is closed: the drive is silent then."""
+        if self._stop.is_set():
+            return
+        try:
+            self.drive.serve_pending()
+        except TsicError:
+            if not self._stop.is_set():  # closed under our feet: silent, as intended
+                raise
+
     def _on_period(self, act):
         stamp = messages.time_msg(act.t_s)
-        if self._publish_clock:
+        periods = self.drive.periods
+        if self._clock_every and periods % self._clock_every == 0:
             self._pub_clock.publish(Clock(clock=stamp))
-        if self.drive.periods % self._publish_every == 0:
+        if periods % self._publish_every == 0:
             self._pub_truth.publish(messages.labelled(
                 stamp, topics.GROUND_TRUTH_LABELS,
                 (act.theta_m_rad, act.theta_l_rad, act.omega_l_rad_s, act.tau_ext_nm,
@@ -116,7 +146,8 @@ class PlantNode(Node):
     def close(self):
         """Stop answering SYNC and close the bus (idempotent): the drive goes silent."""
         self._stop.set()
-        self._thread.join(2.0)
+        if self._thread is not None:
+            self._thread.join(2.0)
         self._transport.close()
 
     def destroy_node(self):

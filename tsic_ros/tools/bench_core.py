@@ -269,7 +269,7 @@ def profiles(rec, max_steps=20000):
     _run_plant(plant, torques)
     prof.disable()
     out['plant_step'] = _top(prof, len(torques))
-    rig = Lockstep()
+    rig = ServedLoop()
     try:
         rig.run(200)
         cycles = max(1, max_steps // 10)
@@ -303,66 +303,66 @@ def sim_figures(duration_s, runs, decimate=10):
 
 # -- lockstep over python-can's virtual bus -----------------------------------------------
 
-class Lockstep:
-    """Controller and virtual drive on one `virtual` bus, alternating in one thread."""
+class _Offset:
+    """The periodic move, started at loop time t0."""
 
-    def __init__(self, ts_s=100e-6, node_id=1):
+    def __init__(self, t0_s):
+        self._t0 = t0_s
+        self._move = PeriodicMove()
+
+    def sample(self, t_s):
+        return self._move.sample(t_s - self._t0)
+
+
+class ServedLoop:
+    """The controller's ControlLoop and a VirtualDrive on one `virtual` bus, the drive
+    answering each frame in the loop's thread (`DriveLink(on_sent=...)`), as the
+    in-process rig runs them: one thread, no hand-off.
+
+    :param period_s: control period, s
+    :param mode: the loop's mode (`free_run` for lockstep, `timer` for deadlines)
+    :param publish: the loop's publish callback (None: nothing published)
+    """
+
+    def __init__(self, period_s=100e-6, mode='free_run', publish=None, node_id=1):
         from tsic_ros.hal.device import DeviceEndpoint
         from tsic_ros.hal.drive import DriveLink
         from tsic_ros.hal.encoder import Encoder
         from tsic_ros.hal.transport import CanTransport
         from tsic_ros.hal.virtual_drive import DriveConfig, VirtualDrive
+        from tsic_ros.runtime.control_loop import ControlLoop, Follow, LoopConfig
 
         channel = f'tsic_bench_{os.getpid()}_{time.monotonic_ns()}'
-        self.ts_s = ts_s
-        self.t_ctrl = CanTransport('virtual', channel)
-        self.t_dev = CanTransport('virtual', channel)
-        self.link = DriveLink(self.t_ctrl, node_id)
+        self.config = config = LoopConfig(mode=mode, rate_hz=1.0 / period_s)
+        self._transports = [CanTransport('virtual', channel), CanTransport('virtual', channel)]
         pp = PlantParams()
-        self.drive = VirtualDrive(DeviceEndpoint(self.t_dev, node_id),
-                                  Actuator(pp, scenario(), ts_s), DriveConfig())
-        self.enc_m = Encoder(pp.counts_per_rev_m)
-        self.enc_l = Encoder(pp.counts_per_rev_l)
-        self.ctrl = JointController(controller_params(ts_s))
-        self.move = PeriodicMove()
+        self.drive = VirtualDrive(DeviceEndpoint(self._transports[1], node_id),
+                                  Actuator(pp, scenario(), period_s), DriveConfig())
+        self.link = DriveLink(self._transports[0], node_id,
+                              max_missed_cycles=config.max_missed_cycles,
+                              expect_sensor=config.expect_sensor,
+                              on_sent=self.drive.serve_pending)
+        self.loop = ControlLoop(self.link, JointController(controller_params(period_s)),
+                                Encoder(pp.counts_per_rev_m), Encoder(pp.counts_per_rev_l),
+                                config, publish, 0.0)
+        self.loop.submit(Follow(lambda t_now, current: _Offset(t_now)))
         self.k = 0
-        self.missed_feedback = 0
-        self._primed = False
 
     def run(self, cycles):
-        link, drive, ctrl, move = self.link, self.drive, self.ctrl, self.move
-        send_sync, collect, send_torque = link.send_sync, link.collect, link.send_torque
-        serve, step, sample = drive.serve_one, ctrl.step, move.sample
-        to_m, to_l = self.enc_m.to_rad, self.enc_l.to_rad
-        ts, k = self.ts_s, self.k
+        """Run `cycles` cycles back to back (loop time continues from the last run)."""
+        run_cycle, k = self.loop.run_cycle, self.k
         for _ in range(cycles):
-            send_sync()
-            serve(0)
-            result = collect(0.01)
-            if result.motor_counts is None:
-                self.missed_feedback += 1
-                send_torque(0.0, True)
-                serve(0)
-                continue
-            theta_m = to_m(result.motor_counts)
-            theta_l = to_l(result.load_counts)
-            if not self._primed:
-                ctrl.reset(theta_m, theta_l)
-                self._primed = True
-            p, v, a = sample(k * ts)
-            tau = step(theta_m, theta_l, p, v, a)
-            send_torque(tau, True)
-            serve(0)
+            run_cycle(k)
             k += 1
         self.k = k
 
     def close(self):
-        self.t_ctrl.close()
-        self.t_dev.close()
+        for transport in self._transports:
+            transport.close()
 
 
 def lockstep_figures(cycles, block=BLOCK):
-    rig = Lockstep()
+    rig = ServedLoop()
     try:
         rig.run(min(500, cycles))  # warm-up
         clock, cpu = time.perf_counter_ns, time.thread_time_ns
@@ -377,9 +377,9 @@ def lockstep_figures(cycles, block=BLOCK):
             cpu_rates.append(block * 1e9 / max(1, c1 - c0))
         info = {'lockstep_hz': spread(rates, rate=True), 'blocks': len(rates),
                 'cpu_hz': spread(cpu_rates, rate=True),
-                'cycles': rig.k, 'missed_feedback': rig.missed_feedback,
+                'cycles': rig.k, 'missed_feedback': rig.loop.stats.missed_feedback,
                 'drive_state': getattr(rig.drive.state, 'name', str(rig.drive.state)),
-                'controller_fault': rig.ctrl.fault,
+                'controller_fault': rig.loop.faulted,
                 'link_counters': rig.link.counters.as_dict()}
     finally:
         rig.close()

@@ -25,80 +25,27 @@ import threading
 import time
 from array import array
 
-from tsic_ros.tools.bench_core import PeriodicMove, controller_params, percentile, scenario
+from tsic_ros.tools.bench_core import ServedLoop, percentile
 
 METHOD = ('runtime.pacing.Pacer (the loop\'s deadline, lateness and skip rule) driving '
           'ControlLoop.run_cycle; drive served in the same thread')
 
 
-class _Offset:
-    """The periodic move, started at loop time t0."""
-
-    def __init__(self, t0_s):
-        self._t0 = t0_s
-        self._move = PeriodicMove()
-
-    def sample(self, t_s):
-        return self._move.sample(t_s - self._t0)
-
-
-class TimerRig:
-    """One ControlLoop at `rate_hz` over a `virtual` bus, publishing through `samples`
-    (a :class:`~tsic_ros.nodes.sample_publisher.SamplePublisher`)."""
+class TimerRig(ServedLoop):
+    """A timer-mode :class:`~tsic_ros.tools.bench_core.ServedLoop` at `rate_hz`,
+    publishing through `samples` (a :class:`~tsic_ros.nodes.sample_publisher.
+    SamplePublisher`) and counting what it published."""
 
     def __init__(self, rate_hz, samples):
-        from tsic_ros.control.joint_controller import JointController
-        from tsic_ros.hal.device import DeviceEndpoint
-        from tsic_ros.hal.drive import DriveLink
-        from tsic_ros.hal.encoder import Encoder
-        from tsic_ros.hal.transport import CanTransport
-        from tsic_ros.hal.virtual_drive import DriveConfig, VirtualDrive
-        from tsic_ros.plant.actuator import Actuator
-        from tsic_ros.plant.params import PlantParams
-        from tsic_ros.runtime.control_loop import ControlLoop, Follow, LoopConfig
-
-        class ServedLink(DriveLink):
-            """DriveLink whose drive answers at once, in this thread, on the same bus."""
-
-            drive = None
-
-            def send_sync(self):
-                ok = super().send_sync()
-                self.drive.serve_one(0)
-                return ok
-
-            def send_torque(self, torque_nm, enable=True, fault_reset=False):
-                ok = super().send_torque(torque_nm, enable, fault_reset)
-                self.drive.serve_one(0)
-                return ok
-
-        self.config = config = LoopConfig(mode='timer', rate_hz=float(rate_hz))
-        period = config.period_s
-        channel = f'tsic_bench_t{int(rate_hz)}_{os.getpid()}_{time.monotonic_ns()}'
-        self._transports = [CanTransport('virtual', channel), CanTransport('virtual', channel)]
-        pp = PlantParams()
-        self.link = ServedLink(self._transports[0], 1,
-                               max_missed_cycles=config.max_missed_cycles,
-                               expect_sensor=config.expect_sensor)
-        self.drive = VirtualDrive(DeviceEndpoint(self._transports[1], 1),
-                                  Actuator(pp, scenario(), period), DriveConfig())
-        self.link.drive = self.drive
-        params = controller_params(period)
-        samples.ratio = params.n
         self.published = 0
 
         def count_and_publish(sample):
             samples.publish(sample)
             self.published += 1
 
-        self.loop = ControlLoop(self.link, JointController(params), Encoder(pp.counts_per_rev_m),
-                                Encoder(pp.counts_per_rev_l), config, count_and_publish, 0.0)
-        self.loop.submit(Follow(lambda t_now, current: _Offset(t_now)))
+        super().__init__(1.0 / float(rate_hz), 'timer', count_and_publish)
+        samples.ratio = self.loop.controller.params.n
         self.k_total = 0
-
-    def close(self):
-        for transport in self._transports:
-            transport.close()
 
 
 class _Record:
