@@ -61,8 +61,11 @@ def record_run(bag, label, args, phases, controller=None, plant=None):
         with InProcessRig(args.interface, args.channel, controller, plant) as rig:
             rig.wait_running()
             node = rig.controller
-            wait_for(lambda: node.count_subscribers(topics.CONTROLLER_STATE) > 0
-                     or recorder.poll() is not None, 60, 'the recorder to subscribe')
+            # Every recorded topic matched before anything moves: the bags hold whole runs.
+            wait_for(lambda: recorder.poll() is not None or (
+                node.count_subscribers(topics.CONTROLLER_STATE) > 0
+                and rig.plant.count_subscribers(topics.GROUND_TRUTH) > 0),
+                60, 'the recorder to subscribe')
             if recorder.poll() is not None:
                 raise TsicError(f'the recorder exited with {recorder.returncode}')
             total = sum(d for _, d in phases)
@@ -83,9 +86,32 @@ def record_run(bag, label, args, phases, controller=None, plant=None):
     return bag
 
 
-def run(args):
-    from tsic_ros.analysis import analyze_cli
+class _Analysis:
+    """`tsic-analyze ARGV` in a process of its own, started as soon as its bags exist, so
+    that it runs beside the next recording (two cores); its output is printed in order."""
 
+    def __init__(self, title, argv):
+        self.title = title
+        exe = os.path.join(os.path.dirname(sys.executable), 'tsic-analyze')
+        self._proc = subprocess.Popen([exe, *argv], stdout=subprocess.PIPE,
+                                      stderr=subprocess.PIPE, text=True)
+
+    def report(self):
+        """Print its output under its title; returns its exit code."""
+        out, err = self._proc.communicate()
+        print(f'\n== {self.title}')
+        print(out, end='')
+        print(err, end='', file=sys.stderr)
+        sys.stdout.flush()
+        return self._proc.returncode
+
+    def stop(self):
+        if self._proc.poll() is None:
+            self._proc.kill()
+            self._proc.wait()
+
+
+def run(args):
     stamp = datetime.datetime.now().strftime('%Y_%m_%d-%H_%M_%S')
     out = os.path.join(args.out, f'demo_{stamp}')
     os.makedirs(out, exist_ok=True)
@@ -93,28 +119,34 @@ def run(args):
     ramp = 0.5
     approach = [(ramp, 1.0 + 0.5 * SPEED_RAD_S * ramp, SPEED_RAD_S)]
     wall = {'scenario.wall': True, 'scenario.wall_angle_rad': WALL_RAD}
-    tracking = record_run(os.path.join(out, 'tracking'), 'tracking', args,
-                          [([(2.0, 1.0)], 2.5)])
-    contact_runs = {}
-    for name, ate in (('contact_without_ate', False), ('contact_with_ate', True)):
-        contact_runs[name] = record_run(
-            os.path.join(out, name), name, args,
-            [([(1.0, 1.0)], 1.5), (approach, 0.8)],
-            controller={'control.ate_compensation': ate, 'control.ate_in_impedance': ate},
-            plant=wall)
     plots = os.path.join(out, 'plots')
-    status = 0
-    for title, argv in (
-            ('tracking', [tracking, '--plot', os.path.join(plots, 'tracking')]),
-            ('contact with ATE compensation',
-             [contact_runs['contact_with_ate'], '--plot', os.path.join(plots, 'contact')]),
-            ('contact: without vs with ATE compensation',
-             ['compare', contact_runs['contact_without_ate'], contact_runs['contact_with_ate'],
-              '--plot', os.path.join(plots, 'compare')])):
-        print(f'\n== {title}')
-        sys.stdout.flush()
-        status = status or analyze_cli.main(argv)
-    return status
+    analyses = []
+    try:
+        tracking = record_run(os.path.join(out, 'tracking'), 'tracking', args,
+                              [([(2.0, 1.0)], 2.5)])
+        analyses.append(_Analysis('tracking', [tracking, '--plot',
+                                               os.path.join(plots, 'tracking')]))
+        contact_runs = {}
+        for name, ate in (('contact_without_ate', False), ('contact_with_ate', True)):
+            contact_runs[name] = record_run(
+                os.path.join(out, name), name, args,
+                [([(1.0, 1.0)], 1.5), (approach, 0.8)],
+                controller={'control.ate_compensation': ate,
+                            'control.ate_in_impedance': ate},
+                plant=wall)
+        without, with_ate = contact_runs['contact_without_ate'], contact_runs['contact_with_ate']
+        analyses.append(_Analysis('contact with ATE compensation',
+                                  [with_ate, '--plot', os.path.join(plots, 'contact')]))
+        analyses.append(_Analysis('contact: without vs with ATE compensation',
+                                  ['compare', without, with_ate, '--plot',
+                                   os.path.join(plots, 'compare')]))
+        status = 0
+        for analysis in analyses:
+            status = analysis.report() or status
+        return status
+    finally:
+        for analysis in analyses:
+            analysis.stop()
 
 
 def main(argv=None):
@@ -126,7 +158,13 @@ def main(argv=None):
     args = parser.parse_args(argv)
     if args.interface != 'virtual' and not args.channel:
         parser.error('--channel is needed with a real interface (e.g. vcan0)')
+    # A SIGTERM stops the demo as Ctrl-C does: its recorder and analyses stop with it.
+    signal.signal(signal.SIGTERM, _interrupt)
     return run_cli('tsic-demo', run, args)
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
 
 
 if __name__ == '__main__':
