@@ -1,5 +1,10 @@
 # Everything runs from .venv, created on first use (`make setup` is idempotent).
-PYTHON ?= python3.11
+# The venv's Python: the first of the versions the ROS 2 Jazzy wheels exist for that runs
+# here (a pyenv shim of a version not selected is on PATH but does not run);
+# `make setup PYTHON=python3.X` picks one.
+PYTHON_VERSIONS := 3.13 3.12 3.11 3.10
+PYTHON ?= $(shell for v in $(PYTHON_VERSIONS); do python$$v -c '' 2>/dev/null && { echo python$$v; break; }; done)
+NO_PYTHON := no CPython 3.13, 3.12, 3.11 or 3.10 on PATH (the ROS 2 Jazzy wheels need one); install one or set PYTHON=python3.X
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.setup-stamp
@@ -13,10 +18,15 @@ export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 
 setup: $(STAMP)
 
-$(STAMP): requirements.txt setup.py package.xml
-	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
+# The interpreter is looked for only when the venv has none yet.
+$(BIN)/python:
+	$(or $(PYTHON),$(error $(NO_PYTHON))) -m venv $(VENV)
+
+# --use-pep517: the pip that a 3.10 venv starts with (23.0) would run `setup.py develop`,
+# which gives the ROS layout (setup.py: lib/tsic_ros/NAME) instead of tsic-NAME on PATH.
+$(STAMP): requirements.txt setup.py package.xml | $(BIN)/python
 	$(BIN)/python -m pip install --quiet -r requirements.txt
-	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e .
+	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation --use-pep517 -e .
 	touch $(STAMP)
 
 demo: setup
