@@ -1,27 +1,35 @@
 """tsic-bench runs and reports well-formed figures (a benchmark: no timing assertions).
 
 The whole benchmark runs once at test scale (`--scale test`: every section in a few
-seconds, rclpy, the recorder and the analysis as subprocesses included); the checks are on
-the JSON's shape and that every figure is a positive, finite number.
+seconds, rclpy, the recorder and the analysis as subprocesses included, and the `ros`
+section's node processes; the whole `tsic-demo` is not run at that scale, its measurement
+is checked on a stand-in); the checks are on the JSON's shape and that every figure is a
+positive, finite number.
 """
 
+import ipaddress
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
 
-from tsic_ros.tools import bench
+from tsic_ros.tools import bench, bench_ros
 
 EXE = Path(sys.executable).with_name('tsic-bench')
-SPREAD_FIGURES = ('calibration_ns', 'step_us', 'plant_step_us', 'sim_rtf', 'lockstep_hz')
+SPREAD_FIGURES = ('calibration_ns', 'step_us', 'plant_step_us', 'sim_rtf', 'lockstep_hz',
+                  'lockstep_ros_hz', 'lockstep_ros_2proc_hz')
 LATENESS_KEYS = ('p50_us', 'p99_us', 'p999_us', 'missed', 'cycles')
 TARGET_KEYS = ('step_us', 'sim_rtf', 'lockstep_hz', 'timer_1000_p99', 'timer_1000_missed',
                'timer_2000_p99', 'timer_2000_missed', 'recorder_msgs_per_s',
-               'analyze_msgs_per_s', 'analyze_peak_rss_mb')
+               'analyze_msgs_per_s', 'analyze_peak_rss_mb', 'lockstep_ros_hz',
+               'lockstep_ros_2proc_hz', 'demo_s')
+NOT_AT_TEST_SCALE = ('demo_s',)
 
 
 def _positive(value):
@@ -39,7 +47,7 @@ def report(tmp_path_factory):
     work = tmp_path_factory.mktemp('bench')
     command = [str(EXE)] if EXE.exists() else [sys.executable, '-m', 'tsic_ros.tools.bench']
     proc = subprocess.run(command + ['--json', '--workdir', str(work)], env=env,
-                          capture_output=True, text=True, timeout=240)
+                          capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return json.loads(proc.stdout)
 
@@ -88,15 +96,92 @@ def test_io_figures(report):
 def test_targets_and_profiles(report):
     targets = report['targets']
     assert set(targets) == set(TARGET_KEYS)
-    for entry in targets.values():
+    for key, entry in targets.items():
         assert isinstance(entry['target'], str)
+        if key in NOT_AT_TEST_SCALE:
+            assert entry['pass'] is None and entry['value'] is None
+            continue
         assert entry['pass'] in (True, False)
         assert _non_negative(entry['value'])
-    for name in ('controller_step', 'plant_step', 'lockstep_cycle', 'timer_cycle_1000hz'):
+    for name in ('controller_step', 'plant_step', 'lockstep_cycle', 'timer_cycle_1000hz',
+                 'lockstep_ros_loop_thread', 'lockstep_ros_executor_thread'):
         profile = report['profiles'][name]
         assert profile['top'] and all(_non_negative(r['tottime_pct']) for r in profile['top'])
     # The controller's inputs are a real closed-loop run, replayed exactly.
     assert report['details']['inputs']['replay_reproduces_torques'] is True
+
+
+def test_ros_details(report):
+    one = report['details']['ros']['one_process']
+    assert one['cycles'] > 0 and one['blocks'] >= 1
+    assert one['controller_fault'] is False and one['recorder_exit_code'] == 0
+    assert one['recorder_subscribed'] >= 1
+    assert _positive(one['threads_cpu_us_per_cycle']['loop_thread'])
+    assert _non_negative(one['cpu']['recorder']['cpu_us_per_cycle'])
+    assert _positive(one['calibration_ns_before']['median'])
+    two = report['details']['ros']['two_process']
+    assert two['cycles'] > 0
+    assert ipaddress.IPv6Address(two['channel']) in ipaddress.IPv6Network('ff11::/16')
+    assert set(two['cpu']) == {'plant', 'controller', 'recorder', 'bench_probe'}
+    for cpu in two['cpu'].values():
+        assert _non_negative(cpu['cpu_us_per_cycle']) and _non_negative(cpu['core_pct'])
+    assert set(two['exit_codes']) == {'plant', 'controller', 'recorder_2proc'}
+    assert report['details']['demo'] == {'skipped': 'not run at test scale'}
+
+
+# A stand-in for tsic-demo: its progress lines (carriage returns included), its analysis.
+FAKE_DEMO = r"""
+import sys, time
+print('tsic-demo: CAN virtual:(private), bags in x', flush=True)
+for label, total in (('tracking', 2.5), ('contact_without_ate', 2.3),
+                     ('contact_with_ate', 2.3)):
+    time.sleep(0.05)
+    for i in range(3):
+        print(f'\r  {label}: {i * total / 2:4.2f} / {total:.2f} s simulated', end='',
+              flush=True)
+        time.sleep(0.02)
+    print()
+print('\n== tracking')
+print('  tracking RMSE 0.005 rad')
+sys.exit(int(sys.argv[1]))
+"""
+
+
+def test_demo_figures_on_a_stand_in(tmp_path):
+    command = [sys.executable, '-c', FAKE_DEMO, '0']
+    figure, details = bench_ros.demo_figures(str(tmp_path), dict(os.environ), 2,
+                                             command=command)
+    assert set(figure) == {'median', 'p99'} and _positive(figure['median'])
+    assert len(details['runs']) == 2
+    phases = details['runs'][0]['phases_s']
+    for name in bench_ros.DEMO_PHASES:
+        assert _non_negative(phases[f'{name}_setup_s'])
+        assert _positive(phases[f'{name}_run_s'])
+    assert _non_negative(phases['analysis_s'])
+    assert sum(phases.values()) <= details['runs'][0]['wall_s'] + 1e-6
+    with pytest.raises(RuntimeError, match='exited with 3'):
+        bench_ros.demo_figures(str(tmp_path), dict(os.environ), 1,
+                               command=[sys.executable, '-c', FAKE_DEMO, '3'])
+
+
+def test_stop_kills_a_child_that_ignores_sigint():
+    proc = subprocess.Popen([sys.executable, '-c',
+                             'import signal, time; signal.signal(signal.SIGINT, '
+                             'signal.SIG_IGN); print(1, flush=True); time.sleep(60)'],
+                            stdout=subprocess.PIPE)
+    proc.stdout.readline()  # its handler is in place
+    # Killed, not waited for: it would sleep 60 s and exit 0.
+    assert bench_ros.stop(proc, 0.5) == -signal.SIGKILL
+    proc.stdout.close()
+
+
+def test_multicast_group_stays_on_the_host():
+    for pid in (1, 0x7473, 0xffff, 0x10000, 4194304):
+        group = ipaddress.IPv6Address(bench_ros.multicast_group(pid))
+        assert group in ipaddress.IPv6Network('ff11::/16')  # interface-local scope
+    assert bench_ros.multicast_group(5) != bench_ros.multicast_group(6)
+    assert bench_ros.multicast_port(5) != bench_ros.multicast_port(6)
+    assert all(1024 < bench_ros.multicast_port(pid) < 65536 for pid in (1, 2 ** 22, 99991))
 
 
 def test_table_in_process(capsys):
@@ -130,3 +215,9 @@ def test_targets_logic():
     assert t['recorder_msgs_per_s']['pass'] is True
     assert t['analyze_msgs_per_s']['pass'] is False
     assert t['analyze_peak_rss_mb']['pass'] is True
+    assert t['lockstep_ros_hz']['pass'] is None and t['demo_s']['pass'] is None
+    t = bench.targets(dict(result, lockstep_ros_hz={'median': 2500.0, 'p99': 900.0},
+                           lockstep_ros_2proc_hz={'median': 1500.0, 'p99': 900.0},
+                           demo_s={'median': 29.0, 'p99': 31.0}))
+    assert t['lockstep_ros_hz']['pass'] is True and t['lockstep_ros_2proc_hz']['pass'] is False
+    assert t['demo_s']['pass'] is True

@@ -16,10 +16,16 @@ sub-steps), sim_rtf (simulate at Ts = 100 µs), lockstep_hz (controller + virtua
 over python-can's virtual bus, one thread), timer (1 and 2 kHz timer-mode lateness next to
 a bare loop's, blocks alternating A B A B), recorder_msgs_per_s (highest no-drop rate of
 tsic-recorder), analyze_msgs_per_s / analyze_peak_rss_mb (tsic-analyze on a generated
-one-hour 1 kHz bag; 60 s with --quick). `targets` says which figure meets its reference
-target, `profiles` where the controller, plant and loop time goes (cProfile), `details`
-how each figure was obtained. The machines are shared VMs with hypervisor stalls (SPEC §9):
-trust medians, compare timer figures only with their floor, and read `host.steal_pct`.
+one-hour 1 kHz bag; 60 s with --quick), lockstep_ros_hz (section `ros`: the plant and
+controller nodes in one process as tsic-demo runs them — InProcessRig, executor, /clock,
+every topic, tsic-recorder subscribed), lockstep_ros_2proc_hz (`ros`: tsic-plant and
+tsic-controller as two processes over udp_multicast, with tsic-recorder), demo_s
+(section `demo`: the whole tsic-demo; not run at test scale). `targets` says which figure
+meets its reference target, `profiles` where the controller, plant and loop time goes
+(cProfile), `details` how each figure was obtained (for the `ros` and `demo` figures the
+CPU time of every process and thread per cycle too, and the calibration loop just before).
+The machines are shared VMs with hypervisor stalls (SPEC §9): trust medians, compare timer
+figures only with their floor, and read `host.steal_pct`.
 
 `TSIC_BENCH_SCALE=test` (or the hidden `--scale test`) runs every piece in a few seconds,
 for the test suite.
@@ -42,7 +48,7 @@ from tsic_ros.exceptions import UsageError
 
 PROG = 'tsic-bench'
 SECTIONS = ('calibration', 'step', 'plant', 'sim', 'lockstep', 'profile', 'timer', 'recorder',
-            'analyze')
+            'analyze', 'ros', 'demo')
 
 
 @dataclasses.dataclass(frozen=True)
@@ -67,21 +73,30 @@ class Scale:
     recorder_stage_s: float
     recorder_pause_s: float
     analyze_s: float         # simulated duration of the generated bag
+    ros_warmup_s: float      # ros: after the nodes run and the recorder subscribed
+    ros_blocks: int          # ros: wall-clock blocks per figure
+    ros_block_s: float
+    ros_profile_s: float     # ros: the one-process rig again under cProfile
+    demo_runs: int           # demo: whole tsic-demo runs (0: not measured)
 
 
 SCALES = {
     'full': Scale('full', 21, 200_000, 2.0, 10, 3, 15, 1.0, 20_000, 20_000, 30.0, 1.0, 1.0,
-                  1000, (4000, 10000, 20000, 30000, 40000, 60000, 0), 5.0, 2.0, 3600.0),
+                  1000, (4000, 10000, 20000, 30000, 40000, 60000, 0), 5.0, 2.0, 3600.0,
+                  2.0, 10, 1.0, 3.0, 3),
     'quick': Scale('quick', 11, 200_000, 2.0, 3, 1, 5, 0.5, 5_000, 10_000, 5.0, 1.0, 0.5,
-                   300, (4000, 10000, 20000, 40000, 0), 2.0, 1.0, 60.0),
+                   300, (4000, 10000, 20000, 40000, 0), 2.0, 1.0, 60.0,
+                   1.0, 5, 1.0, 2.0, 1),
     'test': Scale('test', 3, 20_000, 0.2, 1, 1, 2, 0.05, 400, 500, 0.2, 0.1, 0.05,
-                  20, (2000, 0), 0.3, 0.3, 1.0),
+                  20, (2000, 0), 0.3, 0.3, 1.0,
+                  0.3, 3, 0.5, 0.3, 0),
 }
 TIMER_RATES = (1000, 2000)
 TARGETS = {
     'step_us': 5.0, 'sim_rtf': 50.0, 'lockstep_hz': 5000.0, 'timer_p99_margin_us': 50.0,
     'timer_missed_margin': 0.001, 'recorder_msgs_per_s': 20000.0,
     'analyze_msgs_per_s': 200000.0, 'analyze_peak_rss_mb': 500.0,
+    'lockstep_ros_hz': 2000.0, 'lockstep_ros_2proc_hz': 2000.0, 'demo_s': 30.0,
 }
 
 
@@ -89,7 +104,8 @@ def _parser():
     p = ArgumentParser(prog=PROG, description='Measure and report the package\'s performance.')
     p.add_argument('--json', action='store_true', help='print one JSON object on stdout')
     p.add_argument('--quick', action='store_true',
-                   help='shorter runs (timer 5 s per rate, 60 s analysis bag)')
+                   help='shorter runs (timer 5 s per rate, 60 s analysis bag, 5 s per '
+                        'ROS figure, one demo)')
     p.add_argument('--scale', choices=sorted(SCALES), help=SUPPRESS)
     p.add_argument('--only', metavar='SECTIONS',
                    help=f'comma-separated subset of: {",".join(SECTIONS)}')
@@ -172,7 +188,8 @@ def run(scale, sections=SECTIONS, timer_s=None, analyze_s=None, workdir=None,
     result = {'scale': scale.name, 'calibration_ns': None, 'step_us': None,
               'plant_step_us': None, 'sim_rtf': None, 'lockstep_hz': None, 'timer': None,
               'recorder_msgs_per_s': None, 'analyze_msgs_per_s': None,
-              'analyze_peak_rss_mb': None}
+              'analyze_peak_rss_mb': None, 'lockstep_ros_hz': None,
+              'lockstep_ros_2proc_hz': None, 'demo_s': None}
     details, profiles, errors = {}, {}, {}
     env = _ros_env()
     cpu0, t0 = _cpu_times(), time.monotonic()
@@ -264,6 +281,46 @@ def run(scale, sections=SECTIONS, timer_s=None, analyze_s=None, workdir=None,
         result['analyze_peak_rss_mb'] = rss
         details['analyze'] = info
 
+    def host_speed():
+        # The float loop just before a figure measured in other processes: how slow the
+        # (shared, loaded) host was then.
+        return core.spread(core.calibration_samples(5, scale.calibration_iters))
+
+    def ros():
+        from tsic_ros.tools import bench_ros
+        info, failed = details.setdefault('ros', {}), []
+        for key, measure in (('lockstep_ros_hz', 'one_process'),
+                             ('lockstep_ros_2proc_hz', 'two_process')):
+            speed = host_speed()
+            try:
+                if measure == 'one_process':
+                    fig, info[measure], profs = bench_ros.inprocess_figures(
+                        workdir, env, scale.ros_warmup_s, scale.ros_blocks, scale.ros_block_s,
+                        scale.ros_profile_s)
+                    profiles.update(profs)
+                else:
+                    fig, info[measure] = bench_ros.two_process_figures(
+                        workdir, env, scale.ros_warmup_s, scale.ros_blocks, scale.ros_block_s)
+            except Exception as exc:  # noqa: BLE001 - measure the other one all the same
+                failed.append(f'{key}: {exc.__class__.__name__}: {exc}')
+                details.setdefault('tracebacks', {})[f'ros.{measure}'] = \
+                    traceback.format_exc()
+                continue
+            info[measure]['calibration_ns_before'] = speed
+            result[key] = fig
+        if failed:
+            raise RuntimeError('; '.join(failed))
+
+    def demo():
+        from tsic_ros.tools import bench_ros
+        if scale.demo_runs < 1:
+            details['demo'] = {'skipped': f'not run at {scale.name} scale'}
+            return
+        speed = host_speed()
+        result['demo_s'], details['demo'] = bench_ros.demo_figures(workdir, env,
+                                                                   scale.demo_runs)
+        details['demo']['calibration_ns_before'] = speed
+
     try:
         section('calibration', calibrate)
         section('step', step)
@@ -274,6 +331,8 @@ def run(scale, sections=SECTIONS, timer_s=None, analyze_s=None, workdir=None,
         section('timer', timer)
         section('recorder', recorder)
         section('analyze', analyze)
+        section('ros', ros)
+        section('demo', demo)
         if 'calibration' in sections and not errors.get('calibration'):
             section('calibration', calibrate)  # again at the end: the load changes
             details['calibration'] = {'samples': len(calibration),
@@ -345,6 +404,12 @@ def targets(result):
     out['analyze_peak_rss_mb'] = _target(f'<= {t["analyze_peak_rss_mb"]:g} MB', value,
                                          value is not None
                                          and value <= t['analyze_peak_rss_mb'])
+    for key in ('lockstep_ros_hz', 'lockstep_ros_2proc_hz'):
+        med = (result.get(key) or {}).get('median')
+        out[key] = _target(f'median >= {t[key]:g} Hz', med, med is not None and med >= t[key])
+    med = (result.get('demo_s') or {}).get('median')
+    out['demo_s'] = _target(f'median <= {t["demo_s"]:g} s', med,
+                            med is not None and med <= t['demo_s'])
     return out
 
 
@@ -384,6 +449,11 @@ def table(result):
     row('plant step (1 period)', result.get('plant_step_us'), 'us')
     row('simulation real-time', result.get('sim_rtf'), 'x', 'sim_rtf')
     row('lockstep over virtual CAN', result.get('lockstep_hz'), 'Hz', 'lockstep_hz')
+    row('nodes, 1 process (virtual)', result.get('lockstep_ros_hz'), 'Hz', 'lockstep_ros_hz')
+    row('nodes, 2 processes (udp)', result.get('lockstep_ros_2proc_hz'), 'Hz',
+        'lockstep_ros_2proc_hz')
+    row('tsic-demo, whole', result.get('demo_s'), 's', 'demo_s')
+    lines.extend(_ros_lines(result.get('details') or {}))
     lines.append('')
     timer = result.get('timer') or {}
     lines.append(f'  {"timer lateness":<18}{"p50 us":>9}{"p99 us":>10}{"p99.9 us":>10}'
@@ -420,6 +490,48 @@ def table(result):
     for name, text in (result.get('errors') or {}).items():
         lines.append(f'  ERROR in {name}: {text}')
     return '\n'.join(lines)
+
+
+def _us(value):
+    return f'{_num(value)} us'
+
+
+def _ros_lines(details):
+    """CPU per cycle of each thread / process behind the `ros` and `demo` figures."""
+    lines = []
+    ros = details.get('ros') or {}
+    one = ros.get('one_process')
+    if one:
+        threads = one.get('threads_cpu_us_per_cycle') or {}
+        core = one.get('threads_core_pct') or {}
+        rec = (one.get('cpu') or {}).get('recorder') or {}
+        label = {'loop_thread': 'loop', 'executor_thread': 'executor', 'main_thread': 'main',
+                 'native_threads': 'native (DDS)', 'other_python_threads': 'other'}
+        parts = [f'{label.get(name, name)} {_us(value)} ({_num(core.get(name))} %)'
+                 for name, value in threads.items()]
+        parts.append(f'recorder {_us(rec.get("cpu_us_per_cycle"))} '
+                     f'({_num(rec.get("core_pct"))} %)')
+        lines.append('    1 process, CPU per cycle (% of a core): ' + ', '.join(parts))
+    two = ros.get('two_process')
+    if two:
+        parts = [f'{name} {_us(cpu.get("cpu_us_per_cycle"))} ({_num(cpu.get("core_pct"))} %, '
+                 f'busiest thread {_num(cpu.get("busiest_thread_pct"))} %)'
+                 for name, cpu in (two.get('cpu') or {}).items() if cpu]
+        lines.append('    2 processes, CPU per cycle: ' + ', '.join(parts))
+    for run in (details.get('demo') or {}).get('runs') or []:
+        phases = run.get('phases_s') or {}
+
+        def joined(suffix):
+            return '+'.join(_num(v, 2) for k, v in phases.items() if k.endswith(suffix))
+
+        cpu = run.get('cpu_s') or {}
+        lines.append(f'    demo {_num(run["wall_s"])} s = set-ups {joined("_setup_s") or "-"}'
+                     f', runs {joined("_run_s") or "-"}, teardown '
+                     f'{_num(phases.get("teardown_s"), 2)}, analysis '
+                     f'{_num(phases.get("analysis_s"), 2)}; CPU: demo process '
+                     f'{_num(cpu.get("demo_process"))} s, its recorders '
+                     f'{_num(cpu.get("recorder_processes"))} s')
+    return lines
 
 
 def main(argv=None):
