@@ -22,6 +22,16 @@ controller:
       realtime: true          # SCHED_FIFO + mlockall where the OS allows it
       priority: 80
       cpu: -1
+    # Each output topic every N loop cycles (cycle index k % N == 0, so rates and stamps
+    # are exact), 1..100000; may change while active. In timer mode the loop hands its
+    # samples to a publisher thread through a mailbox that never blocks it (a full one
+    # drops and counts: /diagnostics samples_dropped); in free_run the loop publishes
+    # them itself.
+    publish:
+      joint_states_every: 1       # /joint_states
+      torque_sensor_every: 1      # /tsic/torque_sensor: the recorder's reference, keep 1
+      external_torque_every: 1    # /tsic/external_torque, the MEDOB estimate
+      controller_state_every: 1   # /tsic/controller_state, the internals
     control:
       n: 75.8
       jm_kgm2: 3.33e-6

@@ -28,7 +28,7 @@ LATENESS_KEYS = ('p50_us', 'p99_us', 'p999_us', 'missed', 'cycles')
 TARGET_KEYS = ('step_us', 'sim_rtf', 'lockstep_hz', 'timer_1000_p99', 'timer_1000_missed',
                'timer_2000_p99', 'timer_2000_missed', 'recorder_msgs_per_s',
                'analyze_msgs_per_s', 'analyze_peak_rss_mb', 'lockstep_ros_hz',
-               'lockstep_ros_2proc_hz', 'demo_s')
+               'lockstep_ros_2proc_hz', 'demo_s', 'loop_busy_1000_us', 'loop_busy_2000_us')
 NOT_AT_TEST_SCALE = ('demo_s',)
 
 
@@ -109,6 +109,13 @@ def test_targets_and_profiles(report):
         assert profile['top'] and all(_non_negative(r['tottime_pct']) for r in profile['top'])
     # The controller's inputs are a real closed-loop run, replayed exactly.
     assert report['details']['inputs']['replay_reproduces_torques'] is True
+
+
+def test_loop_busy(report):
+    for rate in ('1000', '2000'):
+        fig = report['loop_busy_us'][rate]
+        assert _positive(fig['median_us']) and fig['p99_us'] >= fig['median_us']
+        assert fig['cycles'] > 0 and fig['dropped'] >= 0
 
 
 def test_ros_details(report):

@@ -13,6 +13,7 @@ from tsic_ros.hal.encoder import EncoderConfig
 from tsic_ros.hal.virtual_drive import DriveConfig
 from tsic_ros.plant.params import PlantParams, Scenario
 from tsic_ros.runtime.control_loop import LoopConfig
+from tsic_ros.runtime.publish_config import PublishConfig
 from tsic_ros.runtime.sections import SECTIONS, JointParameters, build_section, joint_parameters
 
 CONFIG = os.path.join(package_share_dir(), 'config')
@@ -22,7 +23,7 @@ def test_sections_name_the_parameter_objects_in_order():
     assert list(SECTIONS.items()) == [
         ('control', ControllerParams), ('loop', LoopConfig), ('plant', PlantParams),
         ('scenario', Scenario), ('drive', DriveConfig), ('can', CanConfig),
-        ('encoder', EncoderConfig)]
+        ('encoder', EncoderConfig), ('publish', PublishConfig)]
     with pytest.raises(TypeError):
         SECTIONS['extra'] = object  # one mapping, not one per caller
 

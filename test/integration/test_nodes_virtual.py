@@ -104,3 +104,77 @@ def test_silent_drive_faults_with_zero_torque(rig):
     assert 'silent' in rig.loop.fault_reason
     assert rig.loop.stats.missed_feedback <= max_missed + 1
     assert rig.loop.tau_m_nm == 0.0
+
+
+# -- issue 10: per-topic rates, and the threaded publisher of timer mode ------------------
+
+def test_publish_rates_are_parameters_with_ranges_and_change_live(rig):
+    ctl = rig.controller
+    for name in ('joint_states', 'torque_sensor', 'external_torque', 'controller_state'):
+        assert ctl.get_parameter(f'publish.{name}_every').value == 1
+    desc = ctl.describe_parameter('publish.controller_state_every')
+    assert (desc.integer_range[0].from_value, desc.integer_range[0].to_value) == (1, 100000)
+    result = ctl.set_parameters([Parameter('publish.controller_state_every', value=0)])
+    assert not result[0].successful
+    assert ctl.get_parameter('publish.controller_state_every').value == 1
+    assert ctl.set_parameters([Parameter('publish.controller_state_every', value=10)])[0] \
+        .successful
+    # Applied when set_parameters returns; the probe lags the loop, so judge by the stamps
+    # (loop time) of what it receives from a few cycles later on.
+    after = rig.loop.cycle_time_s(rig.loop.stats.cycles + 5)
+
+    def later():
+        return [t for t, _ in rig.states if t > after]
+
+    wait_for(lambda: len(later()) >= 30, 600, '30 controller states at the new rate')
+    stamps = later()
+    gaps = [b - a for a, b in zip(stamps, stamps[1:])]
+    # Lockstep at 1 kHz: each state 10 cycles (10 ms of loop time) after the one before.
+    assert all(abs(gap - 10e-3) < 1e-6 for gap in gaps), gaps
+    assert not rig.loop.faulted
+
+
+def _diagnostics_values(msg):
+    return {kv.key: kv.value for kv in msg.status[0].values}
+
+
+def test_free_run_publishes_inline_and_reports_the_mailbox(rig):
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    got = []
+    rig.probe.create_subscription(DiagnosticArray, '/diagnostics',
+                                  lambda m: got.append(_diagnostics_values(m)), 10)
+    wait_for(lambda: any('samples_put' in v for v in got), 120, 'a /diagnostics message')
+    values = [v for v in got if 'samples_put' in v][-1]
+    assert values['publisher'] == 'inline'  # lockstep: the loop publishes itself
+    assert values['samples_put'] == '0' and values['samples_dropped'] == '0'
+    assert int(values['samples_published']) > 0
+
+
+def test_timer_mode_hands_samples_to_the_publisher_thread():
+    """The loop puts, the thread publishes; deactivation publishes what was left."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    rig = Rig(controller={'loop.mode': 'timer', 'loop.realtime': False})
+    try:
+        got = []
+        rig.probe.create_subscription(DiagnosticArray, '/diagnostics',
+                                      lambda m: got.append(_diagnostics_values(m)), 10)
+        rig.wait_running(120)
+        wait_for(lambda: len(rig.states) > 100, 120, 'controller states')
+        wait_for(lambda: any(v.get('publisher') == 'thread' for v in got), 120,
+                 'diagnostics of the running thread')
+        rig.controller.trigger_deactivate()
+        samples = rig.controller.sample_publisher
+        assert not samples.threaded
+        counters = samples.diagnostics()
+        assert counters['samples_put'] > 100
+        # Everything the mailbox took was published before the thread ended.
+        assert counters['samples_published'] == counters['samples_put']
+        assert counters['samples_waiting'] == 0
+        assert not rig.loop.faulted
+        rig.controller.trigger_activate()  # and again: a new thread
+        wait_for(lambda: samples.threaded and samples.mailbox.put_count
+                 > counters['samples_put'], 120, 'the second activation')
+    finally:
+        rig.close()

@@ -3,6 +3,11 @@
 configure = validate the parameters and open the CAN bus; activate = start the loop
 thread (the drive is enabled by the first torque command); deactivate = stop it, zero
 torque, drive disabled; cleanup = close the bus. `autostart` does configure + activate.
+
+In `timer` mode the loop never waits on ROS: its samples go through a mailbox to a
+publisher thread (:class:`~tsic_ros.nodes.sample_publisher.SamplePublisher`, threaded); in
+`free_run` (lockstep, no deadlines) the loop publishes them itself, so that none is lost.
+The `publish.*` parameters set each topic's rate and may change while active.
 """
 
 import sys
@@ -22,13 +27,13 @@ from tsic_ros.control.joint_controller import STRUCTURAL, JointController
 from tsic_ros.exceptions import ConfigError, TsicError
 from tsic_ros.hal.drive import DriveLink
 from tsic_ros.nodes import messages, ros_params
-from tsic_ros.nodes.sample_publisher import SamplePublisher
+from tsic_ros.nodes.sample_publisher import SamplePublisher, publisher_priority
 from tsic_ros.runtime import sections
 from tsic_ros.runtime.control_loop import ControlLoop, Follow, Hold, Retune
 
 # This node's parameter sections (runtime.sections builds them; `control.ts_s` is not a
 # parameter: it is the loop's period).
-SECTIONS = ('can', 'encoder', 'loop', 'control')
+SECTIONS = ('can', 'encoder', 'loop', 'control', 'publish')
 # Sections that shape what configure opened: changed only while inactive.
 FIXED_WHILE_ACTIVE = ('loop.', 'can.', 'encoder.')
 
@@ -77,6 +82,12 @@ class ControllerNode(Node):
         return self._loop
 
     @property
+    def sample_publisher(self):
+        """The :class:`~tsic_ros.nodes.sample_publisher.SamplePublisher` of the loop's
+        samples (None while unconfigured)."""
+        return self._samples
+
+    @property
     def joint_name(self):
         return self.get_parameter('joint_name').value
 
@@ -108,9 +119,14 @@ class ControllerNode(Node):
         return SetParametersResult(successful=True)
 
     def _apply_parameters(self, parameters):
+        joint = self._build()
+        if self._samples is not None:
+            self._samples.config = joint.publish  # read once per sample: live
+        if all(p.name.startswith('publish.') for p in parameters):
+            return
         if self._loop is not None and self._loop.running:
-            self._joint = self._build()
-            self._loop.submit(Retune(self._joint.control))
+            self._joint = joint
+            self._loop.submit(Retune(joint.control))
 
     # -- lifecycle ---------------------------------------------------------------------
 
@@ -127,7 +143,8 @@ class ControllerNode(Node):
                                    max_missed_cycles=joint.loop.max_missed_cycles,
                                    expect_sensor=joint.loop.expect_sensor,
                                    on_sent=self._drive_peer)
-            self._samples = SamplePublisher(self, self.joint_name, joint.control.n)
+            self._samples = SamplePublisher(self, self.joint_name, joint.control.n,
+                                            joint.publish)
         except TsicError as exc:
             self.get_logger().error(f'configure failed: {exc}')
             self._release()
@@ -139,13 +156,22 @@ class ControllerNode(Node):
 
     def on_activate(self, state):
         """Start the loop thread at the ROS clock's present time (the drive is enabled by
-        its first torque command). Never FAILURE: configure checked everything."""
+        its first torque command), and in `timer` mode the sample publisher's thread.
+        Never FAILURE: configure checked everything."""
         joint = self._joint
         encoder_m, encoder_l = joint.encoder.encoders()
         self._link.reset_fault()
-        self._samples.joint_name = self.joint_name
-        self._samples.ratio = joint.control.n
+        samples = self._samples
+        samples.joint_name = self.joint_name
+        samples.ratio = joint.control.n
+        samples.config = self._build().publish
         t0 = self.get_clock().now().nanoseconds * 1e-9
+        samples.set_timebase(t0, joint.loop.period_s)
+        if joint.loop.mode == 'timer':
+            # Real-time below the loop when the loop is: a time-shared thread preempted
+            # while it holds the GIL would hold up the loop (see sample_publisher).
+            samples.start(publisher_priority(joint.loop.priority) if joint.loop.realtime
+                          else None)
         self._loop = ControlLoop(self._link, JointController(joint.control), encoder_m,
                                  encoder_l, joint.loop, self._samples.publish, t0, self._log)
         self._loop.start()
@@ -181,6 +207,8 @@ class ControllerNode(Node):
     def _stop_loop(self):
         if self._loop is not None:
             self._loop.stop()
+        if self._samples is not None:
+            self._samples.stop()  # after the loop: what it put last is published
 
     def _release(self):
         """The one release of cleanup, shutdown, error and destroy (idempotent)."""
@@ -241,6 +269,8 @@ class ControllerNode(Node):
             values.update(mode=cfg.mode, rate_hz=cfg.rate_hz, realtime=loop.realtime_status)
             values.update(loop.stats.summary(cfg.period_s))
             values.update(loop.link.diagnostics())
+            if self._samples is not None:
+                values.update(self._samples.diagnostics())
             if loop.faulted:
                 level, message = DiagnosticStatus.ERROR, loop.fault_reason
             elif not loop.running:

@@ -1,11 +1,16 @@
 """Building the standard messages the nodes publish (SPEC §6: standard packages only)."""
 
 import math
+import struct
 
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import WrenchStamped
+from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import JointState
+
+_STAMP = struct.Struct('<iI')  # builtin_interfaces/Time right after the CDR header
+_F64 = struct.Struct('<d')
 
 
 def time_msg(t_s):
@@ -60,3 +65,57 @@ def _fmt(value):
     if isinstance(value, float):
         return 'nan' if math.isnan(value) else f'{value:.6g}'
     return str(value)
+
+
+class MessageTemplate:
+    """A message serialized once (little-endian CDR) with distinct marker values in place
+    of the float64 fields to fill; :meth:`render` writes a stamp and the values into it.
+
+    Each field is at its marker's first occurrence: the serializer leaves padding bytes,
+    the trailing ones included, as it found them, so an old marker may turn up again
+    further on. The offsets are then checked by rendering other values and decoding them.
+
+    :param build: callable(stamp, values) returning the message (a builder of
+        :mod:`tsic_ros.nodes.messages`)
+    :param n: how many float64 values `build` takes
+    :param base: the markers are base + i/7, i = 1..n (distinct, unlike any real value)
+    :raises RuntimeError: if the bytes are not little-endian CDR or the values cannot be
+        placed
+    """
+
+    def __init__(self, build, n, base):
+        markers = [base + (i + 1) / 7.0 for i in range(n)]
+        msg = build(time_msg(0.0), markers)
+        data = serialize_message(msg)
+        if data[1] != 1:
+            raise RuntimeError('expected little-endian CDR')
+        offsets = [data.find(_F64.pack(value)) for value in markers]
+        if min(offsets) < 4:
+            raise RuntimeError('cannot locate a value in the serialized message')
+        self._buffer = bytearray(data)
+        self._offsets = offsets
+        contiguous = all(b - a == 8 for a, b in zip(offsets, offsets[1:]))
+        self._block = struct.Struct(f'<{n}d') if contiguous else None
+        check = [-(value + 0.5) for value in markers]
+        decoded = deserialize_message(self.render(12, 345, check), type(msg))
+        if decoded != build(time_msg(12.000000345), check):
+            raise RuntimeError('the values did not land in their fields')
+        self.type = type(msg)
+
+    @property
+    def buffer(self):
+        """The bytes as last rendered (a bytearray patched in place)."""
+        return self._buffer
+
+    def render(self, sec, nanosec, values):
+        """The message's bytes with header.stamp = (sec, nanosec) and `values` (anything
+        `float()` takes, as the message builders accept)."""
+        buf = self._buffer
+        _STAMP.pack_into(buf, 4, sec, nanosec)
+        if self._block is not None:
+            self._block.pack_into(buf, self._offsets[0], *values)
+        else:
+            pack = _F64.pack_into
+            for at, value in zip(self._offsets, values):
+                pack(buf, at, value)
+        return bytes(buf)

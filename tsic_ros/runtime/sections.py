@@ -13,6 +13,7 @@ file means the same thing to each of them:
 | `drive`    | :class:`~tsic_ros.hal.virtual_drive.DriveConfig`    |
 | `can`      | :class:`~tsic_ros.hal.can_config.CanConfig`         |
 | `encoder`  | :class:`~tsic_ros.hal.encoder.EncoderConfig`        |
+| `publish`  | :class:`~tsic_ros.runtime.publish_config.PublishConfig` |
 
 The control period is not a parameter of its own where a loop rate is
 given: `control.ts_s` is `1 / loop.rate_hz`, as the controller node runs it.
@@ -29,6 +30,7 @@ from tsic_ros.hal.encoder import EncoderConfig
 from tsic_ros.hal.virtual_drive import DriveConfig
 from tsic_ros.plant.params import PlantParams, Scenario
 from tsic_ros.runtime.control_loop import LoopConfig
+from tsic_ros.runtime.publish_config import PublishConfig
 from tsic_ros.validation import build_dataclass, coerce
 
 __all__ = ['SECTIONS', 'JointParameters', 'build_section', 'joint_parameters']
@@ -41,6 +43,7 @@ SECTIONS = types.MappingProxyType({
     'drive': DriveConfig,
     'can': CanConfig,
     'encoder': EncoderConfig,
+    'publish': PublishConfig,
 })
 
 
@@ -57,6 +60,7 @@ class JointParameters:
     :param drive: the virtual drive's limits (`tau_m_max_nm` in N·m) and supervision
     :param can: the bus and node id
     :param encoder: the encoders' counts per revolution
+    :param publish: each controller topic's rate, in loop cycles
     """
 
     control: ControllerParams = dataclasses.field(default_factory=ControllerParams)
@@ -66,6 +70,7 @@ class JointParameters:
     drive: DriveConfig = dataclasses.field(default_factory=DriveConfig)
     can: CanConfig = dataclasses.field(default_factory=CanConfig)
     encoder: EncoderConfig = dataclasses.field(default_factory=EncoderConfig)
+    publish: PublishConfig = dataclasses.field(default_factory=PublishConfig)
 
 
 def build_section(name, mapping):
@@ -104,7 +109,8 @@ def joint_parameters(sections, known=()):
         scenario=build_section('scenario', sections.get('scenario')),
         drive=build_section('drive', sections.get('drive')),
         can=build_section('can', sections.get('can')),
-        encoder=build_section('encoder', sections.get('encoder')))
+        encoder=build_section('encoder', sections.get('encoder')),
+        publish=build_section('publish', sections.get('publish')))
 
 
 def _period_from_rate(control, loop):

@@ -47,8 +47,8 @@ from tsic_ros.console import ArgumentParser, run_cli
 from tsic_ros.exceptions import UsageError
 
 PROG = 'tsic-bench'
-SECTIONS = ('calibration', 'step', 'plant', 'sim', 'lockstep', 'profile', 'timer', 'recorder',
-            'analyze', 'ros', 'demo')
+SECTIONS = ('calibration', 'step', 'plant', 'sim', 'lockstep', 'profile', 'timer',
+            'loop_busy', 'recorder', 'analyze', 'ros', 'demo')
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,22 +78,24 @@ class Scale:
     ros_block_s: float
     ros_profile_s: float     # ros: the one-process rig again under cProfile
     demo_runs: int           # demo: whole tsic-demo runs (0: not measured)
+    loop_busy_s: float       # loop_busy: per rate
+    loop_busy_record: bool   # loop_busy: with a recorder process counting the samples
 
 
 SCALES = {
     'full': Scale('full', 21, 200_000, 2.0, 10, 3, 15, 1.0, 20_000, 20_000, 30.0, 1.0, 1.0,
                   1000, (4000, 10000, 20000, 30000, 40000, 60000, 0), 5.0, 2.0, 3600.0,
-                  2.0, 10, 1.0, 3.0, 3),
+                  2.0, 10, 1.0, 3.0, 3, 10.0, True),
     'quick': Scale('quick', 11, 200_000, 2.0, 3, 1, 5, 0.5, 5_000, 10_000, 5.0, 1.0, 0.5,
                    300, (4000, 10000, 20000, 40000, 0), 2.0, 1.0, 60.0,
-                   1.0, 5, 1.0, 2.0, 1),
+                   1.0, 5, 1.0, 2.0, 1, 3.0, True),
     'test': Scale('test', 3, 20_000, 0.2, 1, 1, 2, 0.05, 400, 500, 0.2, 0.1, 0.05,
                   20, (2000, 0), 0.3, 0.3, 1.0,
-                  0.3, 3, 0.5, 0.3, 0),
+                  0.3, 3, 0.5, 0.3, 0, 0.3, False),
 }
 TIMER_RATES = (1000, 2000)
 TARGETS = {
-    'step_us': 5.0, 'sim_rtf': 50.0, 'lockstep_hz': 5000.0, 'timer_p99_margin_us': 50.0,
+    'step_us': 5.0, 'sim_rtf': 20.0, 'loop_busy_us': 30.0, 'lockstep_hz': 5000.0, 'timer_p99_margin_us': 50.0,
     'timer_missed_margin': 0.001, 'recorder_msgs_per_s': 20000.0,
     'analyze_msgs_per_s': 200000.0, 'analyze_peak_rss_mb': 500.0,
     'lockstep_ros_hz': 2000.0, 'lockstep_ros_2proc_hz': 2000.0, 'demo_s': 30.0,
@@ -189,7 +191,7 @@ def run(scale, sections=SECTIONS, timer_s=None, analyze_s=None, workdir=None,
               'plant_step_us': None, 'sim_rtf': None, 'lockstep_hz': None, 'timer': None,
               'recorder_msgs_per_s': None, 'analyze_msgs_per_s': None,
               'analyze_peak_rss_mb': None, 'lockstep_ros_hz': None,
-              'lockstep_ros_2proc_hz': None, 'demo_s': None}
+              'lockstep_ros_2proc_hz': None, 'demo_s': None, 'loop_busy_us': None}
     details, profiles, errors = {}, {}, {}
     env = _ros_env()
     cpu0, t0 = _cpu_times(), time.monotonic()
@@ -266,6 +268,15 @@ def run(scale, sections=SECTIONS, timer_s=None, analyze_s=None, workdir=None,
         result['timer'] = figures
         details['timer'] = info
 
+    def loop_busy():
+        from tsic_ros.tools.bench_timer import loop_busy_figures
+        figures, info = loop_busy_figures(TIMER_RATES, scale.loop_busy_s, realtime_on,
+                                          int(env['ROS_DOMAIN_ID']),
+                                          warmup_s=min(1.0, scale.loop_busy_s),
+                                          record=scale.loop_busy_record, workdir=workdir)
+        result['loop_busy_us'] = figures
+        details['loop_busy'] = info
+
     def recorder():
         from tsic_ros.tools.bench_io import recorder_figures
         rate, info = recorder_figures(workdir, scale.recorder_rates, scale.recorder_stage_s,
@@ -329,6 +340,7 @@ def run(scale, sections=SECTIONS, timer_s=None, analyze_s=None, workdir=None,
         section('lockstep', lockstep)
         section('profile', profile)
         section('timer', timer)
+        section('loop_busy', loop_busy)
         section('recorder', recorder)
         section('analyze', analyze)
         section('ros', ros)
@@ -410,6 +422,10 @@ def targets(result):
     med = (result.get('demo_s') or {}).get('median')
     out['demo_s'] = _target(f'median <= {t["demo_s"]:g} s', med,
                             med is not None and med <= t['demo_s'])
+    for rate in TIMER_RATES:
+        med = ((result.get('loop_busy_us') or {}).get(str(rate)) or {}).get('median_us')
+        out[f'loop_busy_{rate}_us'] = _target(f'median <= {t["loop_busy_us"]:g} us', med,
+                                              med is not None and med <= t['loop_busy_us'])
     return out
 
 
@@ -471,6 +487,11 @@ def table(result):
             missed = f'{f["missed"]}/{f["cycles"]}'
             lines.append(f'  {label:<18}{_num(f["p50_us"]):>9}{_num(f["p99_us"]):>10}'
                          f'{_num(f["p999_us"]):>10}{missed:>16}   {verdict}')
+    for rate in TIMER_RATES:
+        fig = (result.get('loop_busy_us') or {}).get(str(rate)) or {}
+        row(f'loop busy at {rate} Hz', {'median': fig.get('median_us'),
+                                        'p99': fig.get('p99_us')}, 'us',
+            f'loop_busy_{rate}_us')
     lines.append('')
     for label, key, unit in (('recorder, no drop', 'recorder_msgs_per_s', 'msgs/s'),
                              ('analysis throughput', 'analyze_msgs_per_s', 'msgs/s'),

@@ -100,64 +100,25 @@ class Measured:
 
 # -- serialized message templates ---------------------------------------------------------
 
-class Template:
-    """A serialized message whose stamp and float64 values are patched in place."""
-
-    def __init__(self, msg, sentinels):
-        from rclpy.serialization import serialize_message
-
-        data = serialize_message(msg)
-        if data[1] != 1:
-            raise RuntimeError('expected little-endian CDR')
-        offsets = []
-        for value in sentinels:
-            packed = struct.pack('<d', value)
-            offset = data.find(packed)
-            if offset < 0 or data.find(packed, offset + 1) >= 0:
-                raise RuntimeError('cannot locate a value in the serialized message')
-            offsets.append(offset)
-        self.buffer = bytearray(data)
-        contiguous = all(b - a == 8 for a, b in zip(offsets, offsets[1:]))
-        self._offsets = offsets
-        self._block = struct.Struct(f'<{len(offsets)}d') if contiguous else None
-
-    def render(self, stamp_ns, values):
-        buf = self.buffer
-        _STAMP.pack_into(buf, 4, stamp_ns // 1_000_000_000, stamp_ns % 1_000_000_000)
-        if self._block is not None:
-            self._block.pack_into(buf, self._offsets[0], *values)
-        else:
-            for offset, value in zip(self._offsets, values):
-                struct.pack_into('<d', buf, offset, value)
-        return bytes(buf)
-
-
-def _sentinels(n, base):
-    return [base + (i + 1) / 7.0 for i in range(n)]
-
-
 def templates():
-    """{topic: (type, Template)} of the five recorded topics, built as the nodes build them."""
-    from tsic_ros.nodes import messages
+    """{topic: (type, MessageTemplate)} of the five recorded topics, built by the nodes'
+    own message builders (the controller's SamplePublisher publishes the same way)."""
+    from tsic_ros.nodes.messages import MessageTemplate, joint_state, labelled, wrench_z
 
-    stamp = messages.time_msg(0.0)
-    out = {}
-    s = _sentinels(3, 987654.0)
-    out[topics.JOINT_STATES] = ('sensor_msgs/msg/JointState', Template(
-        messages.joint_state(stamp, 'tsic_joint', *s), s))
-    s = _sentinels(1, 876543.0)
-    out[topics.TORQUE_SENSOR] = ('geometry_msgs/msg/WrenchStamped', Template(
-        messages.wrench_z(stamp, 'tsic_joint', s[0]), s))
-    s = _sentinels(1, 765432.0)
-    out[topics.EXTERNAL_TORQUE] = ('geometry_msgs/msg/WrenchStamped', Template(
-        messages.wrench_z(stamp, 'tsic_joint', s[0]), s))
-    s = _sentinels(len(topics.CONTROLLER_STATE_LABELS), 654321.0)
-    out[topics.CONTROLLER_STATE] = ('sensor_msgs/msg/JointState', Template(
-        messages.labelled(stamp, topics.CONTROLLER_STATE_LABELS, s), s))
-    s = _sentinels(len(topics.GROUND_TRUTH_LABELS), 543210.0)
-    out[topics.GROUND_TRUTH] = ('sensor_msgs/msg/JointState', Template(
-        messages.labelled(stamp, topics.GROUND_TRUTH_LABELS, s), s))
-    return out
+    cs, gt = topics.CONTROLLER_STATE_LABELS, topics.GROUND_TRUTH_LABELS
+    joint = 'tsic_joint'
+    return {
+        topics.JOINT_STATES: ('sensor_msgs/msg/JointState', MessageTemplate(
+            lambda stamp, v: joint_state(stamp, joint, *v), 3, 987654.0)),
+        topics.TORQUE_SENSOR: ('geometry_msgs/msg/WrenchStamped', MessageTemplate(
+            lambda stamp, v: wrench_z(stamp, joint, v[0]), 1, 876543.0)),
+        topics.EXTERNAL_TORQUE: ('geometry_msgs/msg/WrenchStamped', MessageTemplate(
+            lambda stamp, v: wrench_z(stamp, joint, v[0]), 1, 765432.0)),
+        topics.CONTROLLER_STATE: ('sensor_msgs/msg/JointState', MessageTemplate(
+            lambda stamp, v: labelled(stamp, cs, v), len(cs), 654321.0)),
+        topics.GROUND_TRUTH: ('sensor_msgs/msg/JointState', MessageTemplate(
+            lambda stamp, v: labelled(stamp, gt, v), len(gt), 543210.0)),
+    }
 
 
 # -- recorder -----------------------------------------------------------------------------
@@ -346,10 +307,11 @@ def generate_bag(path, duration_s, rate_hz=1000.0):
         jobs = list(zip(names, renders, rows))
         for k in range(cycles):
             stamp = T0_NS + k * dt_ns
+            sec, nanosec = divmod(stamp, 1_000_000_000)
             log = stamp + 50_000
             j = k % period
             for topic, render, values in jobs:
-                write(topic, render(stamp, values[j]), log, stamp, k & 0xFFFFFFFF)
+                write(topic, render(sec, nanosec, values[j]), log, stamp, k & 0xFFFFFFFF)
         count = writer.message_count
     return count, time.perf_counter() - t0
 
