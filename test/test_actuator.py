@@ -1,6 +1,7 @@
-"""The virtual actuator (SPEC §4): energy, backlash, environment, sensors, sub-stepping."""
+"""The virtual actuator (SPEC §4): energy, backlash, environment, sensors, stepping."""
 
 import math
+import random
 import statistics
 
 import pytest
@@ -186,9 +187,9 @@ def test_torque_sensor_resolution_and_noise():
     assert [again.sensor_torque_nm() for _ in range(4000)] == samples  # deterministic
 
 
-def run_substeps(substeps, periods=1000):
+def run_substeps(substeps, periods=1000, stepping='substeps'):
     """Default (true) friction and backlash, gravity, a biased sinusoidal motor torque."""
-    a = actuator(Scenario(gravity=True), substeps=substeps)
+    a = actuator(Scenario(gravity=True), substeps=substeps, stepping=stepping)
     out = []
     for k in range(periods):
         a.step(0.005 + 0.03 * math.sin(2 * math.pi * 5 * k * TS))
@@ -209,9 +210,136 @@ def test_substeps_converge():
     assert max_rel_diff(runs[40], runs[160]) < 0.5 * max_rel_diff(runs[10], runs[160])
 
 
+def test_adaptive_stepping_is_as_accurate_as_ten_substeps():
+    fine = run_substeps(160)
+    # 10 sub-steps are 1.1e-4 off the fine run here (the exact periods: 1.2e-4, most of
+    # it from the first periods, at rest in the motor's stiff Coulomb smoothing)
+    assert max_rel_diff(run_substeps(10, stepping='adaptive'), fine) < 2e-4
+
+
+def no_substeps(a):
+    """Make `a` fail on any sub-stepped period."""
+    def refuse(*args):
+        raise AssertionError('sub-stepped')
+    a._substeps = refuse
+    return a
+
+
+def state(a):
+    return (a.theta_m_rad, a.omega_m_rad_s, a.theta_l_rad, a.omega_l_rad_s)
+
+
+@pytest.mark.parametrize('case', ['gap', 'engaged', 'engages', 'leaves', 'separates'])
+def test_an_exact_period_equals_four_exact_quarter_periods(case):
+    # Without friction or gravity the torques are constant: a period is exact whatever
+    # happens in it, so one step of Ts and four of Ts/4 agree, also where the gear
+    # engages or leaves a flank within the period (the change is located in it).
+    half_b = PlantParams().backlash_rad / 2
+    e0, de0, ds = {'gap': (0.0, 0.5, 1.0), 'engaged': (half_b + 1e-3, 0.0, 1.0),
+                   'engages': (half_b - 2e-5, 0.5, 1.0), 'leaves': (half_b + 2e-5, -0.5, 0.0),
+                   'separates': (half_b + 1.8e-4, -0.5, 1.0)}[case]
+    runs = []
+    for ts_s, periods in ((TS, 1), (TS / 4, 4)):
+        a = Actuator(PlantParams(ds_nms_rad=ds, **NO_FRICTION), Scenario(user_torque_nm=0.2),
+                     ts_s)
+        a.omega_l_rad_s = 0.3
+        a.theta_m_rad = a.params.n * (a.theta_l_rad + e0)
+        a.omega_m_rad_s = a.params.n * (a.omega_l_rad_s + de0)
+        no_substeps(a)
+        for _ in range(periods):
+            a.step(0.002)
+        runs.append(a)
+    (whole, quarters) = runs
+    assert state(whole) == pytest.approx(state(quarters), rel=1e-9, abs=1e-14)
+    assert whole.tau_s_nm == pytest.approx(quarters.tau_s_nm, rel=1e-6, abs=1e-9)
+    # at the end: past the flank? pushed by it? ('separates': past it, the flanks parting
+    # faster than the spring pushes, Ks·x + Ds·ẋ < 0)
+    past, pushing = {'gap': (False, False), 'engaged': (True, True), 'engages': (True, True),
+                     'leaves': (False, False), 'separates': (True, False)}[case]
+    assert whole.ground_truth().engaged == past
+    assert (whole.tau_s_nm > 0.0) == pushing
+
+
+def test_exact_free_step_is_the_parabola_of_constant_torque():
+    a = no_substeps(actuator(backlash_arcmin=600.0, **NO_FRICTION))
+    w0, tau = 2.0, 1e-4
+    a.omega_m_rad_s = w0
+    for _ in range(50):  # the motor crosses part of its (wide) gap; the link stays
+        a.step(tau)
+    t = 50 * TS
+    assert a.theta_m_rad == pytest.approx(w0 * t + 0.5 * tau / a.params.jm_kgm2 * t * t,
+                                          rel=1e-12)
+    assert a.omega_m_rad_s == pytest.approx(w0 + tau / a.params.jm_kgm2 * t, rel=1e-12)
+    assert (a.theta_l_rad, a.omega_l_rad_s, a.tau_s_nm) == (0.0, 0.0, 0.0)
+
+
+def test_engagement_within_a_period_matches_fine_substeps():
+    # the motor runs into the flank 40 µs into the period, at 0.5 rad/s (at the load)
+    half_b = PlantParams().backlash_rad / 2
+    runs = []
+    for params in (dict(), dict(stepping='substeps', substeps=2000)):
+        a = actuator(**params, **NO_FRICTION)
+        a.theta_m_rad = a.params.n * (half_b - 2e-5)
+        a.omega_m_rad_s = a.params.n * 0.5
+        if not params:
+            no_substeps(a)
+        a.step(0.0)
+        runs.append(a)
+    exact, fine = runs
+    assert exact.ground_truth().engaged and exact.tau_s_nm > 0.0
+    assert state(exact) == pytest.approx(state(fine), rel=1e-4, abs=1e-9)
+    assert exact.tau_s_nm == pytest.approx(fine.tau_s_nm, rel=1e-3)
+
+
+def test_stiff_coulomb_smoothing_at_rest_stays_close_to_fine_substeps():
+    # The motor alone in a wide gap, pushed about zero speed by a noisy torque: its
+    # smoothed Coulomb friction (slope·Ts/Jm ≈ 0.9 at rest) is held at a mean of its
+    # ends solved for per period. Stable, and within a few times the error of 10 sub-steps.
+    rng = random.Random(3)
+    torques = [rng.gauss(0.0, 0.0015) for _ in range(3000)]
+
+    def run(**params):
+        a = actuator(backlash_arcmin=2000.0, **params)
+        out = []
+        for tau in torques:
+            a.step(tau)
+            out.append(a.omega_m_rad_s)
+        return out
+
+    fine = run(stepping='substeps', substeps=640)
+    top = max(abs(w) for w in fine)
+
+    def error(run_):
+        return max(abs(w - f) for w, f in zip(run_, fine)) / top
+
+    assert 0.1 < top < 1.0  # in and about the smoothing (0.05 rad/s)
+    assert error(run()) < 5 * error(run(stepping='substeps')) < 0.1
+
+
+def test_a_long_period_is_stepped_in_exact_parts_of_at_most_200_us():
+    # 1 ms = five parts, each as a 200 µs period would be: true friction, gravity, backlash
+    runs = []
+    for ts_s, periods in ((1e-3, 5), (2e-4, 25)):
+        a = Actuator(PlantParams(), Scenario(gravity=True, theta_l0_rad=0.3), ts_s)
+        for _ in range(periods):
+            a.step(0.004)
+        runs.append(state(a))
+    assert runs[0] == pytest.approx(runs[1], rel=1e-12, abs=1e-15)
+
+
+def test_a_new_scenario_applies_from_the_next_period():
+    a = actuator()
+    a.step(0.0)
+    a.scenario = Scenario(user_torque_nm=0.3)
+    a.step(0.0)
+    assert a.tau_ext_nm == pytest.approx(0.3)
+
+
 def test_bad_construction():
     with pytest.raises(ConfigError, match='substeps'):
         PlantParams(substeps=5)
+    with pytest.raises(ConfigError, match='stepping'):
+        PlantParams(stepping='rk4')
     with pytest.raises(ValueError):
         Actuator(PlantParams(), Scenario(), 0.0)
     with pytest.raises(ConfigError, match=r'plant\.ks_nm_rad'):

@@ -35,3 +35,24 @@ def test_retune_changes_the_run_from_its_time_on_only():
 def test_structural_retune_is_refused_naming_the_parameter():
     with pytest.raises(ConfigError, match='jm_kgm2'):
         run(retunes=[(0.1, BASE.replace(jm_kgm2=2 * BASE.jm_kgm2))])
+
+
+def test_the_record_keeps_every_signal_of_every_decimated_period():
+    from tsic_ros.sim.simulate import SIGNALS
+    rec = simulate(BASE, PlantParams(), Scenario(), MOVE, 0.4, decimate=7)
+    kept = range(0, 400, 7)
+    assert list(rec) == list(SIGNALS)
+    for name in SIGNALS:
+        assert rec[name].dtype == np.float64 and rec[name].shape == (len(kept),), name
+        assert rec[name].flags.c_contiguous, name
+    np.testing.assert_array_equal(rec['t_s'], [k * BASE.ts_s for k in kept])
+    assert np.all(rec['theta_cmd_rad'] == [MOVE.sample(k * BASE.ts_s)[0] for k in kept])
+
+
+def test_adaptive_stepping_and_substeps_agree_in_closed_loop():
+    # The closed loop differs from the plant's sub-stepped run about as much as 40
+    # sub-steps do (1.5e-5 and 1.2e-5 rad here, on a 0.5 rad move).
+    runs = {stepping: simulate(BASE, PlantParams(stepping=stepping), Scenario(), MOVE, 0.4)
+            for stepping in ('adaptive', 'substeps')}
+    diff = np.abs(runs['adaptive']['theta_l_rad'] - runs['substeps']['theta_l_rad'])
+    assert np.max(diff) < 1e-4

@@ -13,6 +13,8 @@ from tsic_ros.validation import build_dataclass, require_finite, require_non_neg
     require_positive
 
 WALL_MODELS = ('kelvin_voigt', 'hunt_crossley')
+# How the actuator integrates a control period (see tsic_ros.plant.actuator.Actuator).
+STEPPING = ('adaptive', 'substeps')
 ARCMIN_RAD = math.pi / (180.0 * 60.0)
 
 
@@ -39,6 +41,7 @@ class PlantParams:
     sensor_noise_nm: float = 0.003
     sensor_resolution_nm: float = 0.001
     substeps: int = 10
+    stepping: str = 'adaptive'
     seed: int = 1
 
     def __post_init__(self):
@@ -55,6 +58,8 @@ class PlantParams:
         if self.substeps < 10:
             raise ConfigError(f'substeps must be >= 10 (SPEC §4: at most Ts/10), '
                               f'got {self.substeps}')
+        if self.stepping not in STEPPING:
+            raise ConfigError(f'stepping must be one of {STEPPING}, got {self.stepping!r}')
 
     @property
     def backlash_rad(self):

@@ -35,26 +35,26 @@ def simulate(ctrl_params, plant_params, scenario, trajectory, duration_s, decima
     rad_m = TWO_PI / plant_params.counts_per_rev_m
     rad_l = TWO_PI / plant_params.counts_per_rev_l
     ctrl.reset(plant.motor_counts() * rad_m, plant.load_counts() * rad_l)
-    rec = {name: array('d') for name in SIGNALS}
-    columns = [rec[name].append for name in SIGNALS]
+    # One flat record, a row of len(SIGNALS) values per kept period (one C call each).
+    record = array('d')
+    extend = record.extend
     steps = int(round(duration_s / ts))
     sample = trajectory.sample
+    motor_counts, load_counts, plant_step = plant.motor_counts, plant.load_counts, plant.step
+    ctrl_step, snapshot = ctrl.step, ctrl.snapshot
+    sensor_torque = plant.sensor_torque_nm
     pending = sorted(retunes, key=lambda item: item[0])
     for k in range(steps):
         t = k * ts
         while pending and pending[0][0] <= t:
             ctrl.retune(pending.pop(0)[1])
-        theta_m = plant.motor_counts() * rad_m
-        theta_l = plant.load_counts() * rad_l
         p_cmd, v_cmd, a_cmd = sample(t)
-        tau = ctrl.step(theta_m, theta_l, p_cmd, v_cmd, a_cmd)
+        tau = ctrl_step(motor_counts() * rad_m, load_counts() * rad_l, p_cmd, v_cmd, a_cmd)
         if k % decimate == 0:
-            s = ctrl.snapshot()
-            values = (t, p_cmd, plant.theta_l_rad, plant.theta_m_rad, tau, s.tau_ext_nm,
-                      s.tau_bl_nm, s.kf_kgm2, s.theta_c_rad, s.tau_dis_nm,
-                      plant.sensor_torque_nm(), plant.tau_s_nm, plant.tau_ext_nm,
-                      plant.tau_contact_nm, s.ate_rad)
-            for append, value in zip(columns, values):
-                append(value)
-        plant.step(tau)
-    return {name: np.frombuffer(rec[name], dtype=float) for name in SIGNALS}
+            s = snapshot()
+            extend((t, p_cmd, plant.theta_l_rad, plant.theta_m_rad, tau, s.tau_ext_nm,
+                    s.tau_bl_nm, s.kf_kgm2, s.theta_c_rad, s.tau_dis_nm, sensor_torque(),
+                    plant.tau_s_nm, plant.tau_ext_nm, plant.tau_contact_nm, s.ate_rad))
+        plant_step(tau)
+    rows = np.frombuffer(record, dtype=float).reshape(-1, len(SIGNALS))
+    return {name: np.ascontiguousarray(rows[:, i]) for i, name in enumerate(SIGNALS)}
