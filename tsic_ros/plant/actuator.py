@@ -285,6 +285,18 @@ def exact_stepper(p, sc, ts, hung, modal):
             first = t if first is None else min(first, t)
         return first
 
+    def store(act, th_m1, w_m1, th_l1, w_l1, tau_m_nm, tau_s, tau_env, tau_link):
+        """The state at the end of an exact period, and what it reports; True."""
+        act.theta_m_rad = th_m1
+        act.omega_m_rad_s = w_m1
+        act.theta_l_rad = th_l1
+        act.omega_l_rad_s = w_l1
+        act.tau_m_nm = tau_m_nm
+        act.tau_s_nm = tau_s
+        act.tau_contact_nm = 0.0
+        act.tau_ext_nm = tau_env + j_weight * (tau_s + tau_link) * inv_jl if hung else tau_env
+        return True
+
     def events(act, tau_m_nm, state, tm, tl, tau_env, mode):
         """The period with its changes of mode located: exact segments between them."""
         t_left = ts
@@ -311,15 +323,7 @@ def exact_stepper(p, sc, ts, hung, modal):
             tau_s = max(tau_s, 0.0) if mode > 0 else min(tau_s, 0.0)
         else:
             tau_s = 0.0
-        act.theta_m_rad = th_m1
-        act.omega_m_rad_s = w_m1
-        act.theta_l_rad = th_l1
-        act.omega_l_rad_s = w_l1
-        act.tau_m_nm = tau_m_nm
-        act.tau_s_nm = tau_s
-        act.tau_contact_nm = 0.0
-        act.tau_ext_nm = tau_env + j_weight * (tau_s + tl) * inv_jl if hung else tau_env
-        return True
+        return store(act, th_m1, w_m1, th_l1, w_l1, tau_m_nm, tau_s, tau_env, tl)
 
     def exact(act, tau_m_nm):
         th_m = act.theta_m_rad
@@ -427,15 +431,7 @@ def exact_stepper(p, sc, ts, hung, modal):
                 return not stiff and events(act, tau_m_nm, (th_m, w_m, th_l, w_l),
                                             tau_motor - delta, tau_link, tau_env, 0)
             tau_s = 0.0
-        act.theta_m_rad = th_m1
-        act.omega_m_rad_s = w_m1
-        act.theta_l_rad = th_l1
-        act.omega_l_rad_s = w_l1
-        act.tau_m_nm = tau_m_nm
-        act.tau_s_nm = tau_s
-        act.tau_contact_nm = 0.0
-        act.tau_ext_nm = tau_env + j_weight * (tau_s + tau_link) * inv_jl if hung else tau_env
-        return True
+        return store(act, th_m1, w_m1, th_l1, w_l1, tau_m_nm, tau_s, tau_env, tau_link)
 
     return exact
 

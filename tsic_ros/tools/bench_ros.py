@@ -610,10 +610,9 @@ def two_process_figures(workdir, env, warmup_s, blocks, block_s, start_timeout_s
     """lockstep_ros_2proc_hz: (figure, details)."""
     logdir = tempfile.mkdtemp(prefix='ros2-', dir=workdir)
     budget = 3 * start_timeout_s + warmup_s + blocks * block_s + 4 * STOP_TIMEOUT_S + 60.0
-    # A node id of this run too: python-can's udp_multicast binds every socket to the
-    # same port on any address, so a socket on another group of this host receives these
-    # frames as well (Linux's IPV6_MULTICAST_ALL): another run's frames then carry
-    # another node id and are counted as unknown ids (SYNC has none: see the README).
+    # A port (can.port) and a node id of this run: python-can's udp_multicast binds every
+    # socket to its port on any address, so on Linux (IPV6_MULTICAST_ALL) a socket on
+    # another group of this host and the same port receives these frames as well.
     node_id = 1 + os.getpid() % 31
     raw = _run_child('two_process', {'logdir': logdir, 'warmup_s': warmup_s, 'blocks': blocks,
                                      'block_s': block_s, 'node_id': node_id,
