@@ -13,10 +13,15 @@ _STAMP = struct.Struct('<iI')  # builtin_interfaces/Time right after the CDR hea
 _F64 = struct.Struct('<d')
 
 
+def stamp_parts(t_s):
+    """(sec, nanosec) of a time in seconds (≥ 0), rounded to the nanosecond."""
+    return divmod(int(round(t_s * 1e9)), 1_000_000_000)
+
+
 def time_msg(t_s):
     """builtin_interfaces/Time of a time in seconds (≥ 0)."""
-    ns = int(round(t_s * 1e9))
-    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+    sec, nanosec = stamp_parts(t_s)
+    return Time(sec=sec, nanosec=nanosec)
 
 
 def stamp_s(stamp):

@@ -275,8 +275,7 @@ class SamplePublisher:
             self._templates_for = self.joint_name
         joint_state, wrench, state = self._templates
         counts = self.messages
-        # As messages.time_msg: the stamp of loop time t_s, rounded to the nanosecond.
-        sec, nanosec = divmod(int(round(s.t_s * 1e9)), 1_000_000_000)
+        sec, nanosec = messages.stamp_parts(s.t_s)
         st = s.state
         if k % cfg.joint_states_every == 0:
             self._joint.publish(joint_state.render(sec, nanosec, (

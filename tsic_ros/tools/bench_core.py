@@ -322,9 +322,12 @@ class ServedLoop:
     :param period_s: control period, s
     :param mode: the loop's mode (`free_run` for lockstep, `timer` for deadlines)
     :param publish: the loop's publish callback (None: nothing published)
+    :param inline_drive: the drive answers in the loop's thread (False: whoever uses the
+        rig serves `drive` from elsewhere)
     """
 
-    def __init__(self, period_s=100e-6, mode='free_run', publish=None, node_id=1):
+    def __init__(self, period_s=100e-6, mode='free_run', publish=None, node_id=1,
+                 inline_drive=True):
         from tsic_ros.hal.device import DeviceEndpoint
         from tsic_ros.hal.drive import DriveLink
         from tsic_ros.hal.encoder import Encoder
@@ -341,7 +344,7 @@ class ServedLoop:
         self.link = DriveLink(self._transports[0], node_id,
                               max_missed_cycles=config.max_missed_cycles,
                               expect_sensor=config.expect_sensor,
-                              on_sent=self.drive.serve_pending)
+                              on_sent=self.drive.serve_pending if inline_drive else None)
         self.loop = ControlLoop(self.link, JointController(controller_params(period_s)),
                                 Encoder(pp.counts_per_rev_m), Encoder(pp.counts_per_rev_l),
                                 config, publish, 0.0)

@@ -283,15 +283,8 @@ class DriveThreadRig(ServedLoop):
     """
 
     def __init__(self, rate_hz, samples, t0_s=0.0, drive_priority=None):
-        from tsic_ros.hal.drive import DriveLink
-
-        super().__init__(1.0 / float(rate_hz), 'timer', samples.publish)
+        super().__init__(1.0 / float(rate_hz), 'timer', samples.publish, inline_drive=False)
         self.samples = samples
-        cfg, served = self.config, self.link
-        # The same bus end, without the in-thread answer (on_sent) of ServedLoop.
-        self.link = self.loop.link = DriveLink(
-            served.transport, served.node_id, max_missed_cycles=cfg.max_missed_cycles,
-            expect_sensor=cfg.expect_sensor)
         self.loop.t0_s = float(t0_s)
         samples.set_timebase(t0_s, self.config.period_s)
         samples.ratio = self.loop.controller.params.n
