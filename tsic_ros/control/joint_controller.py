@@ -5,8 +5,10 @@ from typing import NamedTuple
 from tsic_ros.exceptions import ConfigError
 from tsic_ros.control.backlash import AteEstimator
 from tsic_ros.control.dob import DisturbanceObserver
+from tsic_ros.control.feedback import JointFeedback
 from tsic_ros.control.filters import PseudoDerivative
 from tsic_ros.control.friction import FrictionModel
+from tsic_ros.control.gravity import GravityModel
 from tsic_ros.control.impedance import Impedance
 from tsic_ros.control.kf_schedule import FixedKf, KfSchedule
 from tsic_ros.control.medob import MultiEncoderObserver
@@ -14,7 +16,7 @@ from tsic_ros.control.medob import MultiEncoderObserver
 
 # Parameters that size the filters' state: changing them needs a fresh controller.
 STRUCTURAL = ('ts_s', 'n', 'jm_kgm2', 'jl_kgm2', 'g_pd_rad_s', 'g_dob_rad_s', 'g_medob_rad_s',
-              'omega_tau_rad_s', 'zeta_tau')
+              'omega_tau_rad_s', 'zeta_tau', 'feedback', 'blend_rad_s')
 
 
 class ControllerState(NamedTuple):
@@ -36,6 +38,8 @@ class ControllerState(NamedTuple):
     tau_m_nm: float
     saturated: bool
     fault: bool
+    tau_g_nm: float
+    holding: bool
 
 
 class JointController:
@@ -58,6 +62,8 @@ class JointController:
         self._dob = DisturbanceObserver(p.jm_kgm2, p.g_dob_rad_s, ts)
         self._ate = AteEstimator(p.n, p.jl_kgm2, p.g_pd_rad_s, ts)
         self._impedance = Impedance(p.omega_tau_rad_s, p.zeta_tau, ts)
+        self._feedback = JointFeedback(p.feedback, p.n, p.blend_rad_s, p.hold_window_rad,
+                                       p.hold_settle_s, p.hold_kd_scale, ts)
         self._njm = p.n * p.jm_kgm2
         self._apply_gains(p)
         self.reset()
@@ -72,6 +78,11 @@ class JointController:
         self._kd = p.kd_gain
         self._tau_max = p.tau_m_max_nm
         self._ate_gate = p.ate_gate_nm
+        self._gravity = None
+        if p.gravity_model:
+            self._gravity = GravityModel(p.link_mass_kg, p.link_com_m, p.payload_mass_kg,
+                                         p.payload_radius_m, p.horizontal_rad)
+        self._feedback.retune(p.hold_window_rad, p.hold_settle_s, p.hold_kd_scale)
 
     def retune(self, params):
         """Switch to `params` without touching the observers' state (bumpless).
@@ -96,6 +107,7 @@ class JointController:
         self._medob.reset()
         self._dob.reset()
         self._impedance.reset()
+        self._feedback.reset(theta_m_rad, theta_l_rad)
         self._tau_applied = 0.0
         self._fault = False
         self._last = None
@@ -122,6 +134,11 @@ class JointController:
         omega_l = self._pd_l.step(theta_l_rad)
         tau_f = self._friction.torque(omega_m)
         tau_ext = self._medob.step(tau_applied, tau_f, omega_m, omega_l)
+        # The modelled weight is not contact: what is left of τ̂ext is.
+        tau_g = 0.0
+        if self._gravity is not None:
+            tau_g = self._gravity.torque(theta_l_rad)
+            tau_ext -= tau_g
         tau_bl = self._ate.step(theta_m_rad, theta_l_rad)
         # The ATE term counts only once the MEDOB itself sees more than the free-motion
         # estimation error: the gear crossing its backlash at a torque reversal gives ATE
@@ -132,8 +149,11 @@ class JointController:
         kf = self._kf.gain(tau_c if p.ate_compensation else tau_ext)
         tau_imp = tau_c if p.ate_in_impedance else tau_ext
         alpha_c, omega_c, theta_c = self._impedance.step(tau_imp, kf)
-        alpha_ref = (-alpha_c + self._kp * (theta_cmd_rad - theta_l_rad - theta_c)
-                     + self._kd * (omega_cmd_rad_s - omega_l - omega_c))
+        still = omega_cmd_rad_s == 0.0 and alpha_cmd_rad_s2 == 0.0
+        pos, vel, kd_scale = self._feedback.step(theta_m_rad, omega_m, theta_l_rad, omega_l,
+                                                 theta_cmd_rad - theta_c, still)
+        alpha_ref = (-alpha_c + self._kp * (theta_cmd_rad - pos - theta_c)
+                     + self._kd * kd_scale * (omega_cmd_rad_s - vel - omega_c))
         if p.feedforward:
             alpha_ref += alpha_cmd_rad_s2
         tau_dis = self._dob.step(tau_applied, omega_m)
@@ -157,7 +177,7 @@ class JointController:
         # period, and the named record is made only when someone asks (snapshot).
         self._last = (omega_m, omega_l, tau_f, tau_ext, tau_bl, self._ate.error_rad, kf,
                       theta_c, omega_c, alpha_c, alpha_ref, tau_dis, tau_ref, tau,
-                      tau != tau_ref and not fault, fault)
+                      tau != tau_ref and not fault, fault, tau_g, self._feedback.holding)
         return tau
 
     def snapshot(self):

@@ -6,6 +6,7 @@ given there; the defaults here are this package's choice (see README, "Control l
 
 import dataclasses
 
+from tsic_ros.control.feedback import FEEDBACKS
 from tsic_ros.exceptions import ConfigError
 from tsic_ros.validation import (build_dataclass, check_ranges, ranged, require_finite,
                                  require_non_negative, require_positive)
@@ -40,10 +41,25 @@ class ControllerParams:
     kf_mode: str = 'schedule'
     jc_fixed_kgm2: float = 0.03
     ate_compensation: bool = True
-    ate_in_impedance: bool = False
+    # τ̂bl also into the impedance input: what makes the compensation lower the contact
+    # peak in this model (README, "Why the paper's route gives little here").
+    ate_in_impedance: bool = True
     # τ̂bl joins τ̂ext only while |τ̂ext| >= ate_gate_nm (0: always, as the paper writes it).
     ate_gate_nm: float = 0.2
     feedforward: bool = False
+    # What the position loop closes on (control/feedback.py); 'paper' is eq. 11 as written.
+    feedback: str = 'dual_hold'
+    blend_rad_s: float = ranged(2.0, 0.01, 1000.0, 'cross-over of the blend, rad/s')
+    hold_window_rad: float = ranged(0.2e-3, 0.0, 0.1, 'in-position window, rad')
+    hold_settle_s: float = ranged(0.2, 0.0, 10.0, 'time inside the window before holding, s')
+    hold_kd_scale: float = ranged(3.0, 0.1, 100.0, 'damping factor while held')
+    # Gravity model (control/gravity.py): off for a balanced link, as in the paper.
+    gravity_model: bool = False
+    link_mass_kg: float = ranged(0.5, 0.0, 1000.0, 'link mass, kg')
+    link_com_m: float = ranged(0.1, 0.0, 10.0, 'axis to the link centre of mass, m')
+    horizontal_rad: float = ranged(0.0, -10.0, 10.0, 'load angle of the horizontal link, rad')
+    payload_mass_kg: float = ranged(0.0, 0.0, 1000.0, 'payload mass, kg (may change live)')
+    payload_radius_m: float = ranged(0.2, 0.0, 10.0, 'axis to the payload, m')
     tau_m_max_nm: float = ranged(0.64, 0.0, 100.0)
 
     def __post_init__(self):
@@ -58,6 +74,8 @@ class ControllerParams:
         if self.jc_min_kgm2 > self.jc_max_kgm2:
             raise ConfigError(f'jc_min_kgm2 ({self.jc_min_kgm2}) must not exceed '
                               f'jc_max_kgm2 ({self.jc_max_kgm2})')
+        if self.feedback not in FEEDBACKS:
+            raise ConfigError(f'feedback must be one of {FEEDBACKS}, got {self.feedback!r}')
         if self.kf_mode not in KF_MODES:
             raise ConfigError(f'kf_mode must be one of {KF_MODES}, got {self.kf_mode!r}')
         if self.omega_p_rad_s > 0.0 and self.zeta_p <= 0.0:

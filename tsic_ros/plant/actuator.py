@@ -6,7 +6,8 @@ import math
 import random
 from math import cos, exp, floor, tanh
 
-GRAVITY_M_S2 = 9.81
+from tsic_ros.constants import GRAVITY_M_S2
+
 TWO_PI = 2.0 * math.pi
 # An exact period holds the Coulomb friction of the motor at its start; that is done only
 # where its slope s is flat enough for it: s·Ts/Jm <= EXACT_SLOPE_TOL (see `Actuator`).
