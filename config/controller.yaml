@@ -50,7 +50,24 @@ controller:
       omega_tau_rad_s: 3.0
       zeta_tau: 1.0
       kf_mode: schedule
-      ate_compensation: true
-      ate_in_impedance: false
+      ate_compensation: true  # τ̂bl (backlash) into the Kf schedule ...
+      ate_in_impedance: true  # ... and into the impedance input: what lowers the contact peak
       ate_gate_nm: 0.2
       tau_m_max_nm: 0.64
+      # What the position loop closes on (README "Rest without hunting"): paper (eq. 11:
+      # the load encoder; hunts at rest through the backlash), dual_loop (damping from the
+      # motor encoder), blend (θm/n + LPF(θl − θm/n)), dual_hold | blend_hold (the same,
+      # and in position the motor side is held).
+      feedback: dual_hold
+      blend_rad_s: 2.0        # blend cross-over (blend, blend_hold), rad/s
+      hold_window_rad: 0.0002 # in position: |θcmd − θl − θc| below this ...
+      hold_settle_s: 0.2      # ... for this long; the hold ends at twice the window
+      hold_kd_scale: 3.0      # damping factor while held (motor friction at rest)
+      # Gravity model: τ̂ext excludes g·(m·r_com + m_payload·r_payload)·cos(θl − θh).
+      # Off for a balanced link, as in the paper; payload_* may change while active.
+      gravity_model: false
+      link_mass_kg: 0.5
+      link_com_m: 0.1
+      horizontal_rad: 0.0     # load angle at which the link is horizontal
+      payload_mass_kg: 0.0
+      payload_radius_m: 0.2

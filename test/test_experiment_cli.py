@@ -23,6 +23,20 @@ def test_friction_json_has_the_issue_fields(capsys, tmp_path):
     assert (tmp_path / 'fig04_friction.png').stat().st_size > 1000
 
 
+def test_rest_json_has_the_issue_fields(capsys, tmp_path):
+    quick = ['--set', 'loop.rate_hz=1000', '--set', 'experiment.rest_hold_s=6',
+             '--set', 'experiment.rest_window_s=3']
+    assert main(['rest', '--json', '--plot', str(tmp_path)] + quick) == 0
+    out = json.loads(capsys.readouterr().out)
+    keys = {'load_p2p_rad', 'motor_p2p_rad', 'static_error_rad', 'period_s'}
+    assert out['default'] == 'dual_hold' and 'paper' in out['laws']
+    for law in out['laws'].values():
+        assert set(law) == keys | {'gravity'} and set(law['gravity']) == keys
+    assert out['laws']['paper']['period_s'] > 0.0
+    assert out['laws']['dual_hold']['period_s'] is None
+    assert (tmp_path / 'rest.png').stat().st_size > 1000
+
+
 @pytest.mark.parametrize('args, words', [
     (['--set', 'control.bogus=1'], 'control.bogus'),
     (['--set', 'plant.ks_nm_rad=-5'], 'plant.ks_nm_rad'),

@@ -93,7 +93,7 @@ class FakeNode:
 
 
 def state(tau_ext_nm=0.0):
-    return ControllerState(*([0.0] * 3), tau_ext_nm, *([0.0] * 10), False, False)
+    return ControllerState(*([0.0] * 3), tau_ext_nm, *([0.0] * 10), False, False, 0.0, False)
 
 
 def sample(k, sensor_nm=0.5):
@@ -139,7 +139,7 @@ def test_the_bytes_are_those_of_the_message_builders(node, joint):
     samples.joint_name = joint
     s = Sample(1234.000123456789, -0.25, 1.5, 0.125, -3.75, 2.5e-3, 0.0625, -1.0e-9,
                ControllerState(0.1, 0.2, 0.3, -0.4, 0.5, 0.6, 0.007, 0.8, 0.9, 1.0, 1.1,
-                               1.2, 1.3, 0.0625, False, False))
+                               1.2, 1.3, 0.0625, False, False, 0.0, False))
     samples.publish(s)
     stamp = messages.time_msg(s.t_s)
     st = s.state

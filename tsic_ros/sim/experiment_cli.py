@@ -1,4 +1,7 @@
-"""`tsic-experiment friction|table3|contact|all`: the paper's experiments in simulation.
+"""`tsic-experiment friction|table3|contact|rest|all`: the experiments in simulation.
+
+The paper's three (`all` runs them); `rest`: each feedback law at rest after a move;
+`ate_route`: why τ̂bl into the Kf schedule alone (the paper's route) gives little here.
 
 `--config` takes the nodes' own parameter files (`config/controller.yaml`,
 `config/plant.yaml`) or plain sectioned YAML, several of them merged in order; what the
@@ -12,13 +15,15 @@ from tsic_ros.config import apply_overrides, load_file
 from tsic_ros.console import ArgumentParser, note, run_cli
 
 PROG = 'tsic-experiment'
-NAMES = ('friction', 'table3', 'contact')
+PAPER = ('friction', 'table3', 'contact')
+NAMES = PAPER + ('rest', 'ate_route')
 
 
 def build_parser():
     parser = ArgumentParser(
         prog=PROG,
-        description='Reproduce the paper\'s experiments on the virtual actuator (SPEC §8).')
+        description='The paper\'s experiments on the virtual actuator (SPEC §8; `all` runs '
+                    'them) and the analyses of this package\'s control law.')
     parser.add_argument('experiment', choices=NAMES + ('all',))
     parser.add_argument('--json', action='store_true', help='machine output on stdout')
     parser.add_argument('--plot', metavar='DIR', help='write PNG figures into DIR')
@@ -53,6 +58,35 @@ def format_table(name, summary):
         lines.append(f'  proposed Kf                   {p["rmse_rad"]:<10.4f}  '
                      f'{p["deflection_rad"]:<16.4f}  {p["response"]}')
         return lines
+    if name == 'ate_route':
+        lines = ['ATE route: reduction of the contact peak by τ̂bl into the Kf schedule only '
+                 '(kf-only) and into the impedance too (both), %',
+                 '  swept                    value       kf-only    both   Kf floor at [ms] '
+                 'without / kf-only']
+        for sweep, points in summary['sweeps'].items():
+            for p in points:
+                drops = '/'.join('-' if p[k] is None else f'{p[k]:.1f}'
+                                 for k in ('kf_drop_ms_without', 'kf_drop_ms_kf_only'))
+                mark = '*' if p['default'] else ' '
+                lines.append(f'  {sweep:<22} {p["value"]:>10.4g}{mark}  '
+                             f'{p["reduction_kf_only_pct"]:>8.2f}  {p["reduction_pct"]:>6.2f}'
+                             f'   {drops}')
+        lines.append('  (* the configured value)')
+        lines.append('  ' + summary['explanation'])
+        return lines
+    if name == 'rest':
+        lines = [f'at rest after a move (default feedback: {summary["default"]}), mrad and s',
+                 '  feedback     load p2p  motor p2p  static error  period'
+                 '  | with gravity: load p2p  motor p2p  static error']
+        for law, m in summary['laws'].items():
+            g = m['gravity']
+            period = '-' if m['period_s'] is None else f'{m["period_s"]:.2f}'
+            lines.append(f'  {law:<11} {1e3 * m["load_p2p_rad"]:>9.3f}  '
+                         f'{1e3 * m["motor_p2p_rad"]:>9.3f}  '
+                         f'{1e3 * m["static_error_rad"]:>12.3f}  {period:>6}  | '
+                         f'{1e3 * g["load_p2p_rad"]:>22.3f}  {1e3 * g["motor_p2p_rad"]:>9.3f}  '
+                         f'{1e3 * g["static_error_rad"]:>12.3f}')
+        return lines
     lines = [f'contact at {summary["speed_rad_s"]:.1f} rad/s    peak sensor [N·m]  '
              'peak estimate [N·m]']
     for arm in ('without', 'with', 'with_kf_only'):
@@ -84,6 +118,15 @@ def ignored_note(config):
     return 'not used by the experiments (ignored): ' + '; '.join(parts)
 
 
+def figures_of(name, summary, runs, directory, setup):
+    """Write experiment `name`'s figures into `directory`; returns their paths."""
+    if name == 'ate_route':
+        from tsic_ros.sim.ate_route import ate_route_figures
+        return ate_route_figures(summary, runs, directory)
+    from tsic_ros.sim.figures import experiment_figures
+    return experiment_figures(name, summary, runs, directory, setup.plant.n)
+
+
 def run(args):
     from tsic_ros.sim.experiments import EXPERIMENTS, SECTIONS, Setup
 
@@ -94,13 +137,12 @@ def run(args):
         text = ignored_note(config)
         if text:
             note(PROG, text)
-    names = NAMES if args.experiment == 'all' else (args.experiment,)
+    names = PAPER if args.experiment == 'all' else (args.experiment,)
     results = {}
     for name in names:
         summary, runs = EXPERIMENTS[name](setup)
         if args.plot:
-            from tsic_ros.sim.figures import experiment_figures
-            summary['figures'] = experiment_figures(name, summary, runs, args.plot)
+            summary['figures'] = figures_of(name, summary, runs, args.plot, setup)
         results[name] = summary
         if not args.json:
             print('\n'.join(format_table(name, summary)))

@@ -17,6 +17,7 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 
 from tsic_ros.sim.simulate import simulate
+from tsic_ros.control.feedback import FEEDBACKS
 from tsic_ros.control.params import ControllerParams
 from tsic_ros.control.trajectory import Trajectory, point_to_point
 from tsic_ros.exceptions import ConfigError
@@ -55,6 +56,11 @@ class ExperimentParams:
     friction_points: int = 8
     friction_ramp_s: float = 0.3
     friction_hold_s: float = 0.5
+    rest_goal_rad: float = 1.0
+    rest_move_s: float = 2.0
+    rest_hold_s: float = 10.0
+    rest_window_s: float = 5.0
+    rest_cycle_p2p_rad: float = 0.05e-3
     jobs: int = 0
 
     def __post_init__(self):
@@ -62,10 +68,13 @@ class ExperimentParams:
             require_non_negative(name, getattr(self, name))
         for name in ('weight_duration_s', 'do_not_move_rad', 'unstable_p2p_rad',
                      'contact_speed_rad_s', 'contact_duration_s', 'friction_min_speed_rad_s',
-                     'friction_max_speed_rad_s', 'friction_ramp_s', 'friction_hold_s'):
+                     'friction_max_speed_rad_s', 'friction_ramp_s', 'friction_hold_s',
+                     'rest_move_s', 'rest_hold_s', 'rest_window_s', 'rest_cycle_p2p_rad'):
             require_positive(name, getattr(self, name))
         if not self.track_end_s > self.track_start_s:
             raise ConfigError('track_end_s must be after track_start_s')
+        if self.rest_window_s > self.rest_hold_s:
+            raise ConfigError('rest_window_s must not exceed rest_hold_s')
         if self.friction_points < 2:
             raise ConfigError('friction_points must be >= 2')
 
@@ -279,4 +288,82 @@ def friction(setup):
     return summary, {'points': pts}
 
 
-EXPERIMENTS = {'friction': friction, 'table3': table3, 'contact': contact}
+# -- at rest after a move (issue 9) ---------------------------------------------------
+
+def rest_job(setup, ctrl, gravity=False):
+    """A move to `rest_goal_rad` and a hold: simulate()'s arguments.
+
+    With `gravity` the link's weight acts on the plant and the controller models it right
+    (the scenario's link mass and centre of mass).
+    """
+    ex = setup.experiment
+    scenario = dataclasses.replace(setup.scenario, wall=False, weight_mass_kg=0.0,
+                                   gravity=gravity)
+    if gravity:
+        ctrl = ctrl.replace(gravity_model=True, link_mass_kg=scenario.link_mass_kg,
+                            link_com_m=scenario.link_com_m, payload_mass_kg=0.0,
+                            horizontal_rad=0.0)
+    traj = point_to_point(0.0, ex.rest_move_s, scenario.theta_l0_rad, ex.rest_goal_rad)
+    return ctrl, setup.plant, scenario, traj, ex.rest_move_s + ex.rest_hold_s, 10
+
+
+def cycle_period_s(t_s, x, min_crossings=3):
+    """Period of an oscillation of `x` (upward mean crossings), or None if too few."""
+    centred = x - np.mean(x)
+    # Hysteresis of a tenth of the swing, so quantisation noise does not count.
+    band = 0.1 * float(np.ptp(x))
+    ups, armed = [], False
+    for t, v in zip(t_s, centred):
+        if v < -band:
+            armed = True
+        elif armed and v > band:
+            ups.append(t)
+            armed = False
+    if len(ups) < min_crossings:
+        return None
+    return float(np.mean(np.diff(ups)))
+
+
+def rest_metrics(setup, run):
+    """Peak-to-peak of θl and θm/n, the largest |θcmd − θl| and the cycle's period over
+    the last `rest_window_s` of a rest run (rad, s; period None without a cycle)."""
+    ex = setup.experiment
+    t = run['t_s']
+    window = t >= t[-1] - ex.rest_window_s
+    load = run['theta_l_rad'][window]
+    motor = run['theta_m_rad'][window] / setup.plant.n
+    load_p2p, motor_p2p = float(np.ptp(load)), float(np.ptp(motor))
+    period = None
+    if max(load_p2p, motor_p2p) > ex.rest_cycle_p2p_rad:
+        period = cycle_period_s(t[window], load if load_p2p >= motor_p2p else motor)
+    return {'load_p2p_rad': load_p2p, 'motor_p2p_rad': motor_p2p,
+            'static_error_rad': float(np.max(np.abs(run['theta_cmd_rad'][window] - load))),
+            'period_s': period}
+
+
+def rest(setup):
+    """Each feedback law at rest after a move, without and with gravity (and its model).
+
+    :returns: ({'default': the configured law, 'laws': {law: metrics + 'gravity':
+        metrics}}, {law: (run, gravity run)})
+    """
+    jobs = []
+    for law in FEEDBACKS:
+        ctrl = setup.control.replace(feedback=law)
+        jobs += [rest_job(setup, ctrl), rest_job(setup, ctrl, gravity=True)]
+    runs = _pool_map(setup, jobs)
+    laws, series = {}, {}
+    for i, law in enumerate(FEEDBACKS):
+        plain, heavy = runs[2 * i], runs[2 * i + 1]
+        laws[law] = dict(rest_metrics(setup, plain), gravity=rest_metrics(setup, heavy))
+        series[law] = (plain, heavy)
+    return {'default': setup.control.feedback, 'laws': laws}, series
+
+
+def _ate_route(setup):
+    from tsic_ros.sim.ate_route import ate_route
+    return ate_route(setup)
+
+
+EXPERIMENTS = {'friction': friction, 'table3': table3, 'contact': contact, 'rest': rest,
+               'ate_route': _ate_route}

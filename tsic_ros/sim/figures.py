@@ -110,11 +110,43 @@ def contact_figures(runs, out_dir):
     return paths
 
 
-def experiment_figures(name, summary, runs, out_dir):
-    """Write the figures of experiment `name` into `out_dir`; returns their paths."""
+def rest_figure(runs, out_dir, n):
+    """θl, θm/n and τm at rest, one column per feedback law (without / with gravity)."""
+    plt = _pyplot()
+    laws = list(runs)
+    fig, axes = plt.subplots(3, len(laws), figsize=(3.2 * len(laws), 7), sharex=True,
+                             squeeze=False)
+    for col, law in enumerate(laws):
+        for run, style, label in zip(runs[law], ('-', '--'), ('no gravity', 'gravity')):
+            goal = run['theta_cmd_rad'][-1]
+            t = run['t_s']
+            axes[0, col].plot(t, (run['theta_l_rad'] - goal) * 1e3, style, label=label)
+            axes[1, col].plot(t, (run['theta_m_rad'] / n - goal) * 1e3, style, label=label)
+            axes[2, col].plot(t, run['tau_m_nm'] * 1e3, style, label=label)
+        axes[0, col].set_title(law)
+        axes[2, col].set_xlabel('time [s]')
+        for ax in axes[:2, col]:
+            ax.set_ylim(-5.0, 5.0)
+        axes[2, col].set_ylim(-10.0, 10.0)
+    axes[0, 0].set_ylabel('θl − θcmd [mrad]')
+    axes[1, 0].set_ylabel('θm/n − θcmd [mrad]')
+    axes[2, 0].set_ylabel('τm [mN·m]')
+    axes[0, 0].legend(fontsize=8)
+    for ax in axes.flat:
+        ax.grid(True)
+    return [_save(fig, out_dir, 'rest.png')]
+
+
+def experiment_figures(name, summary, runs, out_dir, n=75.8):
+    """Write the figures of experiment `name` into `out_dir`; returns their paths.
+
+    :param n: the plant's reduction ratio (for θm/n)
+    """
     os.makedirs(out_dir, exist_ok=True)
     if name == 'friction':
         return friction_figure(summary, out_dir)
     if name == 'table3':
         return table3_figures(summary, runs, out_dir)
+    if name == 'rest':
+        return rest_figure(runs, out_dir, n)
     return contact_figures(runs, out_dir)

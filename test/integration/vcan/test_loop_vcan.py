@@ -6,11 +6,11 @@ the whole scenario (starting processes is the slow part in an emulated guest): a
 trajectory, then the link driven into a wall twice, without and with the ATE
 compensation, switched live through the controller's parameters.
 
-At rest the joint hunts inside its backlash (a slow limit cycle of about ±1 mrad), so
-where an approach starts in that cycle changes the contact peak by more than the
-compensation's effect. Every command is therefore stamped to start at a loop time fixed
-by the previous one, which makes the run deterministic (free_run is lockstep), and the
-contact peaks are checked against an offline replay of the same commands.
+The joint rests still after a move (the default feedback, `dual_hold`), so an approach
+may start whenever the joint has come to rest: each contact peak is checked against an
+offline run of the same approach from rest, not against a replay of the loop's timing.
+(Under the paper's law, which hunts at rest, where an approach started in the cycle
+changed the peak by more than the compensation's effect.)
 """
 
 import os
@@ -85,10 +85,9 @@ class LoopRun:
         self.node = rclpy.create_node('vcan_probe', context=self.context)
         qos = QoSProfile(depth=100000, reliability=ReliabilityPolicy.RELIABLE)
         self.states, self.sensor = [], []
-        # What was commanded, for the offline replay: (start loop time, points) and
-        # (issued, done, on) of each ATE switch; loop times in s.
+        # What was commanded: (start loop time, points) and (issued, done, on) of each ATE
+        # switch; loop times in s.
         self.sent, self.switches = [], []
-        self.origin_s = None
         self.node.create_subscription(JointState, '/tsic/controller_state',
                                       lambda m: self.states.append(_labelled(m)), qos)
         self.node.create_subscription(
@@ -137,20 +136,14 @@ class LoopRun:
         results = future.result().results
         assert all(r.successful for r in results), [r.reason for r in results]
 
-    def schedule(self, points, after_s=None):
-        """Publish `points` to start `after_s` of loop time after the previous command.
+    def schedule(self, points):
+        """Publish `points` to start LEAD_S of loop time from now, half a period off the
+        cycle grid so that no rounding decides on which cycle it begins.
 
-        The first command starts LEAD_S from now, half a period off the cycle grid so that
-        no rounding decides on which cycle it begins. Returns the start, loop time in s.
+        :returns: the start, loop time in s
         """
         now = self.now()
-        if not self.sent:
-            self.origin_s = now
-            start = now + LEAD_S + 0.5 * TS_S
-        else:
-            start = self.sent[-1][0] + after_s
-        assert start > now + 0.05, (f'the probe fell behind the loop: a command due at '
-                                    f'{start:.3f} s is sent at {now:.3f} s')
+        start = now + LEAD_S + 0.5 * TS_S
         msg = trajectory(points)
         msg.header.stamp = time_msg(start)
         self.traj_pub.publish(msg)
@@ -230,12 +223,13 @@ def test_trajectory_tracked_over_socketcan(loop):
 
 
 # From rest at 1 rad: ramp to 2 rad/s, go on into the wall at 1.6 rad (contact ~0.56 s
-# after the start), come back past 1 rad and up to it again, forward: every approach
-# starts from the same history. Times from the start, s; rad; rad/s.
+# after the start), come back past 1 rad and up to it again, forward. Times from the
+# start, s; rad; rad/s.
 APPROACH = [(0.5, 1.5, 2.0), (0.8, 2.1, 2.0), (1.5, 0.8, 0.0), (2.5, 1.0, 0.0)]
 CONTACT_WINDOW_S = 1.0
 SETTLED_S = 2.6  # after a start: the motion is over and the joint rests
-ARM_GAP_S = 3.6  # from one start to the next
+# The offline reference: at rest at 1 rad from this time on (the move takes 2 s).
+OFFLINE_REST_S = 4.0
 
 
 def controller_config():
@@ -244,38 +238,23 @@ def controller_config():
         return yaml.safe_load(stream)['controller']['ros__parameters']['control']
 
 
-class TimedCommands:
-    """The probe's commands as the loop follows them: each from its start, joined to the
-    command in force (it is always published while the joint rests, so when the loop took
-    it does not matter). Times relative to the replay's first period, s."""
+def offline_peak(ate):
+    """|sensor| peak of APPROACH from rest at 1 rad, offline, with the controller's file."""
+    params = build_dataclass(ControllerParams, dict(controller_config(), ts_s=TS_S),
+                             'control')
+    params = params.replace(ate_compensation=ate, ate_in_impedance=ate)
+    source = CommandSource(0.0)
+    source.follow(point_to_point(0.0, 2.0, 0.0, 1.0))
+    times, pos, vel = zip(*APPROACH)
+    approach = trajectory_from_points(OFFLINE_REST_S, (1.0, 0.0, 0.0), times, pos, vel)
 
-    def __init__(self, commands):
-        self._pending = list(commands)
-        self._source = CommandSource(0.0)
+    class Commands:
+        def sample(self, t_s):
+            return (approach if t_s >= OFFLINE_REST_S else source).sample(t_s)
 
-    def sample(self, t_s):
-        while self._pending and self._pending[0][0] < t_s + TS_S:
-            start, points = self._pending.pop(0)
-            times, pos, vel = zip(*points)
-            self._source.follow(trajectory_from_points(start, self._source.last, times, pos,
-                                                       vel))
-        return self._source.sample(t_s)
-
-
-def offline_replay(loop, until_s):
-    """The loop's commands and switches at the same loop times, run offline.
-
-    :returns: [(loop time s, |sensor| N·m)]; the replay starts at the first command's
-        origin (the joint at rest at 0 rad, as the plant starts), commands half a period
-        off its cycle grid (see schedule())
-    """
-    base = build_dataclass(ControllerParams, dict(controller_config(), ts_s=TS_S), 'control')
-    commands = TimedCommands((start - loop.origin_s, points) for start, points in loop.sent)
-    retunes = [(done - loop.origin_s, base.replace(ate_compensation=on, ate_in_impedance=on))
-               for _, done, on in loop.switches]
-    run = simulate(base, PlantParams(), Scenario(wall=True, wall_angle_rad=WALL_RAD),
-                   commands, until_s - loop.origin_s + TS_S, retunes=retunes)
-    return list(zip(run['t_s'] + loop.origin_s, np.abs(run['tau_sensor_nm'])))
+    run = simulate(params, PlantParams(), Scenario(wall=True, wall_angle_rad=WALL_RAD),
+                   Commands(), OFFLINE_REST_S + CONTACT_WINDOW_S)
+    return float(np.max(np.abs(run['tau_sensor_nm'])))
 
 
 def peak_in(samples, t0, t1):
@@ -283,11 +262,8 @@ def peak_in(samples, t0, t1):
 
 
 def hit_the_wall(loop, ate, gate_nm):
-    """Switch the compensation at rest, approach the wall; return the approach's start.
-
-    The switch lands on some cycle of the rest; while |τ̂ext| stays under the ATE gate the
-    two settings give the same torque, so which cycle it was does not change the run.
-    """
+    """Once the joint rests, switch the compensation and approach the wall; returns the
+    approach's start."""
     previous = loop.sent[-1][0]
     loop.run_for(previous + SETTLED_S - loop.now(), 'the joint to rest')
     loop.switch_ate(ate)
@@ -295,7 +271,7 @@ def hit_the_wall(loop, ate, gate_nm):
     resting = [abs(s['tau_ext_nm']) for s in loop.states if issued <= s['t'] <= done + TS_S]
     assert resting and max(resting) < gate_nm, (
         f'the ATE switch did not land in the rest: |tau_ext| up to {max(resting):.3f} N·m')
-    start = loop.schedule(APPROACH, ARM_GAP_S)
+    start = loop.schedule(APPROACH)
     end = start + CONTACT_WINDOW_S
     # The probe receives the two topics with a lag of its own, in no fixed order.
     loop.spin_until(lambda: loop.now() > end and loop.sensor and loop.sensor[-1][0] > end,
@@ -308,13 +284,12 @@ def test_contact_force_reduced_by_ate_over_socketcan(loop):
         loop.schedule([(2.0, 1.0, 0.0)])
     gate = float(controller_config()['ate_gate_nm'])
     starts = [hit_the_wall(loop, False, gate), hit_the_wall(loop, True, gate)]
-    replay = offline_replay(loop, starts[-1] + CONTACT_WINDOW_S)
     without, with_ate = (peak_in(loop.sensor, t, t + CONTACT_WINDOW_S) for t in starts)
-    ref_without, ref_with = (peak_in(replay, t, t + CONTACT_WINDOW_S) for t in starts)
+    ref_without, ref_with = offline_peak(False), offline_peak(True)
     reduction = 100.0 * (without - with_ate) / without
     print(f'peak torque sensor without ATE {without:.3f} N·m, with {with_ate:.3f} N·m: '
-          f'reduction {reduction:.1f} % (offline replay {ref_without:.3f}, {ref_with:.3f})',
-          flush=True)
+          f'reduction {reduction:.1f} % (offline from rest {ref_without:.3f}, '
+          f'{ref_with:.3f})', flush=True)
     assert without > 5.0  # the wall was hit
     assert abs(without - ref_without) < 0.02 * ref_without
     assert abs(with_ate - ref_with) < 0.02 * ref_with
