@@ -14,10 +14,9 @@ import numpy as np
 import pytest
 
 from tsic_ros.sim.ate_route import (DEFAULT_SWEEPS, ate_route, ate_route_figures,
-                                    contact_with_delay, kf_floor_torque_nm,
-                                    simulate_delayed)
-from tsic_ros.sim.experiments import Setup, contact_trajectory
-from tsic_ros.sim.simulate import SIGNALS, simulate
+                                    kf_floor_torque_nm)
+from tsic_ros.sim.experiments import Setup
+from tsic_ros.sim.simulate import SIGNALS
 
 SWEEPS = (
     ('a_per_nm', 'control', 'a_per_nm', (1.5,)),
@@ -114,22 +113,6 @@ def test_a_slower_estimate_does_not(study):
     delay = entry(summary, 'transport_delay_ms')
     assert abs(delay['reduction_kf_only_pct']) < 2.0
     assert delay['reduction_pct'] < summary['baseline']['reduction_pct']
-
-
-def test_the_delayed_loop_is_the_simulator_at_zero_delay(study):
-    setup = Setup.from_config({})
-    traj = contact_trajectory(setup.experiment)
-    scenario = dataclasses.replace(setup.scenario, wall=True)
-    ref = simulate(setup.control, setup.plant, scenario, traj, 0.15)
-    got = simulate_delayed(setup.control, setup.plant, scenario, traj, 0.15, 0)
-    for name in SIGNALS:
-        np.testing.assert_array_equal(got[name], ref[name])
-    late = simulate_delayed(setup.control, setup.plant, scenario, traj, 0.15, 5)
-    assert not np.array_equal(late['tau_m_nm'], ref['tau_m_nm'])
-    summary, _ = contact_with_delay(setup, 0)
-    b = study[0]['baseline']
-    assert summary['reduction_kf_only_pct'] == pytest.approx(b['reduction_kf_only_pct'])
-    assert summary['reduction_pct'] == pytest.approx(b['reduction_pct'])
 
 
 def test_kf_floor_torque():

@@ -56,3 +56,14 @@ def test_adaptive_stepping_and_substeps_agree_in_closed_loop():
             for stepping in ('adaptive', 'substeps')}
     diff = np.abs(runs['adaptive']['theta_l_rad'] - runs['substeps']['theta_l_rad'])
     assert np.max(diff) < 1e-4
+
+
+def test_a_transport_delay_holds_the_readings_back_by_whole_periods():
+    plain = simulate(BASE, PlantParams(), Scenario(), MOVE, 0.4, delay_cycles=0)
+    np.testing.assert_array_equal(plain['tau_m_nm'], run()['tau_m_nm'])
+    late = simulate(BASE, PlantParams(), Scenario(), MOVE, 0.4, delay_cycles=2)
+    # Until the move starts the readings do not change, so the delay changes nothing;
+    # from then on the controller acts on readings two periods old.
+    still = plain['t_s'] < 0.05 + 2e-3
+    np.testing.assert_array_equal(late['tau_m_nm'][still], plain['tau_m_nm'][still])
+    assert np.max(np.abs(late['tau_m_nm'] - plain['tau_m_nm'])) > 1e-4

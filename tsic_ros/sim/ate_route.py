@@ -37,7 +37,6 @@ i.e. been much weaker or slower against a = 17 than this model's gear-stiff 14 N
 impact.
 """
 
-import collections
 import dataclasses
 import math
 import os
@@ -45,13 +44,10 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-from tsic_ros.control.joint_controller import JointController
-from tsic_ros.plant.actuator import Actuator
 from tsic_ros.sim.experiments import contact, contact_trajectory
-from tsic_ros.sim.simulate import SIGNALS
 
 __all__ = ['DEFAULT_SWEEPS', 'COMBINED', 'KF_DROP_FACTOR', 'ate_route', 'ate_route_figures',
-           'contact_with_delay', 'simulate_delayed', 'kf_floor_torque_nm', 'explanation']
+           'kf_floor_torque_nm', 'explanation']
 
 # Kf counts as "dropped" once below this multiple of Jc_min.
 KF_DROP_FACTOR = 2.0
@@ -98,73 +94,6 @@ def kf_floor_torque_nm(control):
     return math.log(max(ratio - 1.0, 1.0)) / control.a_per_nm
 
 
-# -- the loop with a transport delay ---------------------------------------------------
-
-def simulate_delayed(ctrl_params, plant_params, scenario, trajectory, duration_s,
-                     delay_periods=0, decimate=1):
-    """:func:`tsic_ros.sim.simulate.simulate` with both encoder readings `delay_periods`
-    control periods old when the controller steps on them (a transport delay of
-    `delay_periods`·Ts s, as a bus adds); returns {signal: array} for `SIGNALS`.
-
-    With `delay_periods` = 0 it is the same loop and gives the same numbers.
-    """
-    ts = ctrl_params.ts_s
-    plant = Actuator(plant_params, scenario, ts)
-    ctrl = JointController(ctrl_params)
-    rad_m = 2.0 * math.pi / plant_params.counts_per_rev_m
-    rad_l = 2.0 * math.pi / plant_params.counts_per_rev_l
-    first = (plant.motor_counts() * rad_m, plant.load_counts() * rad_l)
-    ctrl.reset(*first)
-    line = collections.deque([first] * int(delay_periods))
-    rows = []
-    for k in range(int(round(duration_s / ts))):
-        t = k * ts
-        p_cmd, v_cmd, a_cmd = trajectory.sample(t)
-        line.append((plant.motor_counts() * rad_m, plant.load_counts() * rad_l))
-        theta_m, theta_l = line.popleft()
-        tau = ctrl.step(theta_m, theta_l, p_cmd, v_cmd, a_cmd)
-        if k % decimate == 0:
-            s = ctrl.snapshot()
-            rows.append((t, p_cmd, plant.theta_l_rad, plant.theta_m_rad, tau, s.tau_ext_nm,
-                         s.tau_bl_nm, s.kf_kgm2, s.theta_c_rad, s.tau_dis_nm,
-                         plant.sensor_torque_nm(), plant.tau_s_nm, plant.tau_ext_nm,
-                         plant.tau_contact_nm, s.ate_rad))
-        plant.step(tau)
-    table = np.array(rows, dtype=float).reshape(-1, len(SIGNALS))
-    return {name: np.ascontiguousarray(table[:, i]) for i, name in enumerate(SIGNALS)}
-
-
-def _arms(control):
-    # The three arms of experiments.contact(), in its order.
-    base = control.replace(kf_mode='schedule')
-    return {
-        'without': base.replace(ate_compensation=False, ate_in_impedance=False),
-        'with': base.replace(ate_compensation=True, ate_in_impedance=True),
-        'with_kf_only': base.replace(ate_compensation=True, ate_in_impedance=False),
-    }
-
-
-def contact_with_delay(setup, delay_periods):
-    """The three arms of :func:`~tsic_ros.sim.experiments.contact` on the delayed loop.
-
-    :returns: (summary, runs) with contact()'s peaks and reductions (%): `peak_sensor_Nm`
-        per arm, `reduction_pct`, `reduction_kf_only_pct`
-    """
-    ex = setup.experiment
-    scenario = dataclasses.replace(setup.scenario, wall=True,
-                                   wall_angle_rad=ex.contact_wall_rad)
-    traj = contact_trajectory(ex)
-    runs = {name: simulate_delayed(c, setup.plant, scenario, traj, ex.contact_duration_s,
-                                   delay_periods)
-            for name, c in _arms(setup.control).items()}
-    summary = {name: {'peak_sensor_Nm': float(np.max(np.abs(r['tau_sensor_nm'])))}
-               for name, r in runs.items()}
-    without = summary['without']['peak_sensor_Nm']
-    for key, name in (('reduction_pct', 'with'), ('reduction_kf_only_pct', 'with_kf_only')):
-        summary[key] = 100.0 * (without - summary[name]['peak_sensor_Nm']) / without
-    return summary, runs
-
-
 # -- one sweep point -------------------------------------------------------------------
 
 def _variant(setup, changes):
@@ -192,10 +121,7 @@ def _point(args):
     """Run the three arms at one point; returns (metrics, windowed runs)."""
     setup, changes, delay_periods = args
     variant = _variant(setup, changes)
-    if delay_periods:
-        summary, runs = contact_with_delay(variant, delay_periods)
-    else:
-        summary, runs = contact(variant)
+    summary, runs = contact(variant, delay_cycles=delay_periods)
     ctrl = variant.control
     base = runs['without']
     t = base['t_s']

@@ -215,22 +215,29 @@ def _contact_metrics(run):
     }
 
 
-def contact(setup):
-    """The link driven into the wall with and without the backlash (ATE) compensation.
+def contact_arms(control):
+    """The contact experiment's three controllers: {'without', 'with', 'with_kf_only'}.
 
-    "with" feeds τ̂bl into the Kf schedule and into the impedance input; "with_kf_only"
-    feeds it into the schedule alone (SPEC §3.4 default), reported for comparison.
+    "with" feeds τ̂bl into the Kf schedule and into the impedance input (the defaults);
+    "with_kf_only" feeds it into the schedule alone (the paper's route), for comparison.
     """
-    ex = setup.experiment
-    scenario = dataclasses.replace(setup.scenario, wall=True, wall_angle_rad=ex.contact_wall_rad)
-    traj = contact_trajectory(ex)
-    base = setup.control.replace(kf_mode='schedule')
-    arms = {
+    base = control.replace(kf_mode='schedule')
+    return {
         'without': base.replace(ate_compensation=False, ate_in_impedance=False),
         'with': base.replace(ate_compensation=True, ate_in_impedance=True),
         'with_kf_only': base.replace(ate_compensation=True, ate_in_impedance=False),
     }
-    jobs = [(c, setup.plant, scenario, traj, ex.contact_duration_s, 1) for c in arms.values()]
+
+
+def contact(setup, delay_cycles=0):
+    """The link driven into the wall with and without the backlash (ATE) compensation
+    (:func:`contact_arms`); `delay_cycles` delays the encoder readings (simulate())."""
+    ex = setup.experiment
+    scenario = dataclasses.replace(setup.scenario, wall=True, wall_angle_rad=ex.contact_wall_rad)
+    traj = contact_trajectory(ex)
+    arms = contact_arms(setup.control)
+    jobs = [(c, setup.plant, scenario, traj, ex.contact_duration_s, 1, (), delay_cycles)
+            for c in arms.values()]
     runs = dict(zip(arms, _pool_map(setup, jobs)))
     summary = {name: _contact_metrics(run) for name, run in runs.items()}
     summary['speed_rad_s'] = ex.contact_speed_rad_s

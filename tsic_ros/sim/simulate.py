@@ -4,6 +4,7 @@ Exactly the loop the CAN nodes run in lockstep: read the encoders, step the cont
 hold its torque on the plant for one period. The controller sees only encoder counts.
 """
 
+import collections
 import math
 from array import array
 
@@ -18,13 +19,15 @@ SIGNALS = ('t_s', 'theta_cmd_rad', 'theta_l_rad', 'theta_m_rad', 'tau_m_nm', 'ta
 
 
 def simulate(ctrl_params, plant_params, scenario, trajectory, duration_s, decimate=1,
-             retunes=()):
+             retunes=(), delay_cycles=0):
     """Run the loop for `duration_s` and return {signal: numpy array} for `SIGNALS`.
 
     :param trajectory: any object with `sample(t) -> (pos, vel, acc)` in rad, rad/s, rad/s²
     :param decimate: keep every `decimate`-th period in the record
     :param retunes: (t_s, ControllerParams) pairs: from the first period at or after t_s
         the controller runs with those parameters, switched live as the node does
+    :param delay_cycles: whole periods by which both encoder readings are old when the
+        controller steps on them (a transport delay, as a bus adds); 0: none
     :raises ConfigError: if a retune changes a structural parameter
     """
     import numpy as np
@@ -35,12 +38,21 @@ def simulate(ctrl_params, plant_params, scenario, trajectory, duration_s, decima
     rad_m = TWO_PI / plant_params.counts_per_rev_m
     rad_l = TWO_PI / plant_params.counts_per_rev_l
     ctrl.reset(plant.motor_counts() * rad_m, plant.load_counts() * rad_l)
+    if delay_cycles:
+        line = collections.deque([(plant.motor_counts(), plant.load_counts())] * delay_cycles)
+
+        def read():
+            line.append((plant.motor_counts(), plant.load_counts()))
+            return line.popleft()
+    else:
+        def read():
+            return plant.motor_counts(), plant.load_counts()
     # One flat record, a row of len(SIGNALS) values per kept period (one C call each).
     record = array('d')
     extend = record.extend
     steps = int(round(duration_s / ts))
     sample = trajectory.sample
-    motor_counts, load_counts, plant_step = plant.motor_counts, plant.load_counts, plant.step
+    plant_step = plant.step
     ctrl_step, snapshot = ctrl.step, ctrl.snapshot
     sensor_torque = plant.sensor_torque_nm
     pending = sorted(retunes, key=lambda item: item[0])
@@ -49,7 +61,8 @@ def simulate(ctrl_params, plant_params, scenario, trajectory, duration_s, decima
         while pending and pending[0][0] <= t:
             ctrl.retune(pending.pop(0)[1])
         p_cmd, v_cmd, a_cmd = sample(t)
-        tau = ctrl_step(motor_counts() * rad_m, load_counts() * rad_l, p_cmd, v_cmd, a_cmd)
+        counts_m, counts_l = read()
+        tau = ctrl_step(counts_m * rad_m, counts_l * rad_l, p_cmd, v_cmd, a_cmd)
         if k % decimate == 0:
             s = snapshot()
             extend((t, p_cmd, plant.theta_l_rad, plant.theta_m_rad, tau, s.tau_ext_nm,
