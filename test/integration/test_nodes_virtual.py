@@ -83,6 +83,17 @@ def test_parameter_out_of_range_is_rejected_and_old_value_kept(rig):
     result = rig.controller.set_parameters([Parameter('control.kp', value=120.0)])
     assert result[0].successful
     wait_for(lambda: rig.loop.controller.params.kp == 120.0, 10, 'the retune')
+    # So are the gravity model and its payload; the feedback law is not.
+    result = rig.controller.set_parameters([Parameter('control.gravity_model', value=True),
+                                            Parameter('control.payload_mass_kg', value=0.3)])
+    assert all(r.successful for r in result)
+    # At rest near 0 rad (horizontal): g·(0.5 kg·0.1 m + 0.3 kg·0.2 m) = 1.08 N·m.
+    wait_for(lambda: abs(rig.loop.controller.snapshot().tau_g_nm - 1.079) < 0.01, 10,
+             'the modelled weight with its payload')
+    result = rig.controller.set_parameters([Parameter('control.feedback', value='paper')])
+    assert not result[0].successful and 'feedback' in result[0].reason
+    result = rig.controller.set_parameters([Parameter('control.feedback', value='bogus')])
+    assert not result[0].successful and 'feedback' in result[0].reason
 
 
 def test_unknown_ids_and_wrong_lengths_are_counted_not_fatal(rig):
