@@ -40,11 +40,11 @@ impact.
 import dataclasses
 import math
 import os
-from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-from tsic_ros.sim.experiments import contact, contact_trajectory
+from tsic_ros.sim.experiments import contact, contact_trajectory, run_parallel
+from tsic_ros.sim.figures import pyplot, save_figure
 
 __all__ = ['DEFAULT_SWEEPS', 'COMBINED', 'KF_DROP_FACTOR', 'ate_route', 'ate_route_figures',
            'kf_floor_torque_nm', 'explanation']
@@ -164,14 +164,6 @@ def _point(args):
     return metrics, windowed
 
 
-def _pool(setup, jobs):
-    workers = setup.experiment.jobs or os.cpu_count() or 1
-    if workers == 1 or len(jobs) == 1:
-        return [_point(job) for job in jobs]
-    with ProcessPoolExecutor(max_workers=min(workers, len(jobs))) as pool:
-        return list(pool.map(_point, jobs))
-
-
 def _current(setup, section, field):
     return 0.0 if section is None else getattr(getattr(setup, section), field)
 
@@ -235,7 +227,7 @@ def ate_route(setup, sweeps=DEFAULT_SWEEPS, combined=COMBINED):
     first_combined = len(jobs)
     for changes in combined:
         jobs.append((setup, changes, 0))
-    results = _pool(setup, jobs)
+    results = run_parallel(setup, _point, jobs)
     summary = {'baseline': results[0][0], 'sweeps': {}, 'combined': []}
     runs = {'baseline': results[0][1], 'combined': []}
     for name, value, is_default, job in index:
@@ -313,21 +305,6 @@ def explanation(summary):
 
 # -- figures ---------------------------------------------------------------------------
 
-def _pyplot():
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    return plt
-
-
-def _save(plt, fig, directory, name):
-    path = os.path.join(directory, name)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
-
-
 def _log_x(ax):
     from matplotlib.ticker import NullFormatter
     ax.set_xscale('log')
@@ -343,7 +320,7 @@ def ate_route_figures(summary, runs, directory):
     parameter, and against τ*/peak) and `ate_route_kf.png` (Kf and the sensor torque
     near contact, without τ̂bl and with it in the schedule, at the default a and at the
     a that gives the largest kf-only reduction). Returns the paths."""
-    plt = _pyplot()
+    plt = pyplot()
     os.makedirs(directory, exist_ok=True)
     sweeps = summary['sweeps']
     names = list(sweeps)
@@ -391,7 +368,7 @@ def ate_route_figures(summary, runs, directory):
     for extra in flat[len(names) + 1:]:
         extra.axis('off')
     flat[0].legend(fontsize=7)
-    paths = [_save(plt, fig, directory, 'ate_route_sweeps.png')]
+    paths = [save_figure(fig, directory, 'ate_route_sweeps.png')]
 
     a_entries = sweeps.get('a_per_nm', [])
     best = _best(a_entries)
@@ -420,5 +397,5 @@ def ate_route_figures(summary, runs, directory):
             for ax in axes[:, col]:
                 ax.grid(True, alpha=0.4)
                 ax.legend(fontsize=8)
-        paths.append(_save(plt, fig, directory, 'ate_route_kf.png'))
+        paths.append(save_figure(fig, directory, 'ate_route_kf.png'))
     return paths

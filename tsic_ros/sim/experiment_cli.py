@@ -1,7 +1,8 @@
 """`tsic-experiment friction|table3|contact|rest|all`: the experiments in simulation.
 
 The paper's three (`all` runs them); `rest`: each feedback law at rest after a move;
-`ate_route`: why τ̂bl into the Kf schedule alone (the paper's route) gives little here.
+`stability`: describing functions and the linearised loop (python-control); `ate_route`:
+why τ̂bl into the Kf schedule alone (the paper's route) gives little here.
 
 `--config` takes the nodes' own parameter files (`config/controller.yaml`,
 `config/plant.yaml`) or plain sectioned YAML, several of them merged in order; what the
@@ -16,7 +17,7 @@ from tsic_ros.console import ArgumentParser, note, run_cli
 
 PROG = 'tsic-experiment'
 PAPER = ('friction', 'table3', 'contact')
-NAMES = PAPER + ('rest', 'ate_route')
+NAMES = PAPER + ('rest', 'stability', 'ate_route')
 
 
 def build_parser():
@@ -58,6 +59,9 @@ def format_table(name, summary):
         lines.append(f'  proposed Kf                   {p["rmse_rad"]:<10.4f}  '
                      f'{p["deflection_rad"]:<16.4f}  {p["response"]}')
         return lines
+    if name == 'stability':
+        from tsic_ros.sim.stability import stability_table
+        return stability_table(summary)
     if name == 'ate_route':
         lines = ['ATE route: reduction of the contact peak by τ̂bl into the Kf schedule only '
                  '(kf-only) and into the impedance too (both), %',
@@ -120,6 +124,9 @@ def ignored_note(config):
 
 def figures_of(name, summary, runs, directory, setup):
     """Write experiment `name`'s figures into `directory`; returns their paths."""
+    if name == 'stability':
+        from tsic_ros.sim.stability_figures import stability_figures
+        return stability_figures(summary, runs, directory)
     if name == 'ate_route':
         from tsic_ros.sim.ate_route import ate_route_figures
         return ate_route_figures(summary, runs, directory)

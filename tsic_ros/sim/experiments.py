@@ -120,16 +120,24 @@ def ignored(config):
     return skipped_sections, skipped_keys
 
 
-def _run(args):
+def _simulate_job(args):
     return simulate(*args)
 
 
-def _pool_map(setup, jobs):
+def run_parallel(setup, function, jobs):
+    """[function(job) for job in jobs], in `setup.experiment.jobs` processes (0: a process
+    per core); `function` must be importable by name (a module-level function)."""
     workers = setup.experiment.jobs or os.cpu_count() or 1
-    if workers == 1 or len(jobs) == 1:
-        return [simulate(*job) for job in jobs]
+    if workers == 1 or len(jobs) <= 1:
+        return [function(job) for job in jobs]
     with ProcessPoolExecutor(max_workers=min(workers, len(jobs))) as pool:
-        return list(pool.map(_run, jobs))
+        return list(pool.map(function, jobs))
+
+
+def simulate_all(setup, jobs):
+    """:func:`~tsic_ros.sim.simulate.simulate` of each job (its argument tuple), in
+    parallel (:func:`run_parallel`)."""
+    return run_parallel(setup, _simulate_job, jobs)
 
 
 def _rms(x):
@@ -178,7 +186,7 @@ def table3(setup):
              for ratio in TABLE3_RATIOS]
     ctrls.append(setup.control.replace(kf_mode='schedule'))
     jobs = [_tracking_job(setup, c) for c in ctrls] + [_weight_job(setup, c) for c in ctrls]
-    runs = _pool_map(setup, jobs)
+    runs = simulate_all(setup, jobs)
     tracks, weights = runs[:len(ctrls)], runs[len(ctrls):]
     rows = []
     for i, ratio in enumerate(TABLE3_RATIOS):
@@ -238,7 +246,7 @@ def contact(setup, delay_cycles=0):
     arms = contact_arms(setup.control)
     jobs = [(c, setup.plant, scenario, traj, ex.contact_duration_s, 1, (), delay_cycles)
             for c in arms.values()]
-    runs = dict(zip(arms, _pool_map(setup, jobs)))
+    runs = dict(zip(arms, simulate_all(setup, jobs)))
     summary = {name: _contact_metrics(run) for name, run in runs.items()}
     summary['speed_rad_s'] = ex.contact_speed_rad_s
     without = summary['without']['peak_sensor_Nm']
@@ -274,7 +282,7 @@ def friction(setup):
         traj = Trajectory([0.0, ex.friction_ramp_s],
                           [0.0, 0.5 * w_l * ex.friction_ramp_s], [0.0, w_l])
         jobs.append((ctrl, plant, scenario, traj, duration, 1))
-    runs = _pool_map(setup, jobs)
+    runs = simulate_all(setup, jobs)
     points = []
     for w_m, run in zip(motor_speeds, runs):
         hold = run['t_s'] >= ex.friction_ramp_s + 0.2 * ex.friction_hold_s
@@ -314,21 +322,42 @@ def rest_job(setup, ctrl, gravity=False):
     return ctrl, setup.plant, scenario, traj, ex.rest_move_s + ex.rest_hold_s, 10
 
 
-def cycle_period_s(t_s, x, min_crossings=3):
-    """Period of an oscillation of `x` (upward mean crossings), or None if too few."""
-    centred = x - np.mean(x)
-    # Hysteresis of a tenth of the swing, so quantisation noise does not count.
-    band = 0.1 * float(np.ptp(x))
-    ups, armed = [], False
-    for t, v in zip(t_s, centred):
-        if v < -band:
-            armed = True
-        elif armed and v > band:
-            ups.append(t)
-            armed = False
-    if len(ups) < min_crossings:
-        return None
-    return float(np.mean(np.diff(ups)))
+# A cycle repeats: the periods between its up-crossings agree within this fraction.
+CYCLE_MAX_CV = 0.25
+# ... and at least 2.5 of them fit in the window judged.
+CYCLES_IN_WINDOW = 2.5
+
+
+def _up_crossings(x, t_s, hysteresis):
+    ups, high = [], x[0] > 0.0
+    for xi, ti in zip(x, t_s):
+        if high and xi < -hysteresis:
+            high = False
+        elif not high and xi > hysteresis:
+            high = True
+            ups.append(ti)
+    return np.array(ups)
+
+
+def periodicity(t_s, x):
+    """(peak-to-peak of `x` detrended, its period s or None, its drift per s).
+
+    A period is given when the detrended signal crosses its mean upwards (hysteresis a
+    tenth of its swing) at least three times at intervals that agree within
+    :data:`CYCLE_MAX_CV`, and :data:`CYCLES_IN_WINDOW` of them fit in the record: a slow
+    drift or a one-off settling is no cycle.
+    """
+    slope, offset = np.polyfit(t_s, x, 1)
+    detrended = x - (slope * t_s + offset)
+    p2p = float(np.ptp(detrended))
+    periods = np.diff(_up_crossings(detrended, t_s, 0.1 * p2p))
+    if len(periods) < 2 or p2p == 0.0:
+        return p2p, None, float(slope)
+    mean = float(np.mean(periods))
+    longest = (t_s[-1] - t_s[0]) / CYCLES_IN_WINDOW
+    if np.std(periods) > CYCLE_MAX_CV * mean or mean > longest:
+        return p2p, None, float(slope)
+    return p2p, mean, float(slope)
 
 
 def rest_metrics(setup, run):
@@ -341,8 +370,10 @@ def rest_metrics(setup, run):
     motor = run['theta_m_rad'][window] / setup.plant.n
     load_p2p, motor_p2p = float(np.ptp(load)), float(np.ptp(motor))
     period = None
-    if max(load_p2p, motor_p2p) > ex.rest_cycle_p2p_rad:
-        period = cycle_period_s(t[window], load if load_p2p >= motor_p2p else motor)
+    for x in (load, motor):
+        p2p, found, _ = periodicity(t[window], x)
+        if period is None and found is not None and p2p > ex.rest_cycle_p2p_rad:
+            period = found
     return {'load_p2p_rad': load_p2p, 'motor_p2p_rad': motor_p2p,
             'static_error_rad': float(np.max(np.abs(run['theta_cmd_rad'][window] - load))),
             'period_s': period}
@@ -358,7 +389,7 @@ def rest(setup):
     for law in FEEDBACKS:
         ctrl = setup.control.replace(feedback=law)
         jobs += [rest_job(setup, ctrl), rest_job(setup, ctrl, gravity=True)]
-    runs = _pool_map(setup, jobs)
+    runs = simulate_all(setup, jobs)
     laws, series = {}, {}
     for i, law in enumerate(FEEDBACKS):
         plain, heavy = runs[2 * i], runs[2 * i + 1]
@@ -368,9 +399,14 @@ def rest(setup):
 
 
 def _ate_route(setup):
-    from tsic_ros.sim.ate_route import ate_route
+    from tsic_ros.sim.ate_route import ate_route  # it builds on this module
     return ate_route(setup)
 
 
+def _stability(setup):
+    from tsic_ros.sim.stability import stability  # it builds on this module
+    return stability(setup)
+
+
 EXPERIMENTS = {'friction': friction, 'table3': table3, 'contact': contact, 'rest': rest,
-               'ate_route': _ate_route}
+               'stability': _stability, 'ate_route': _ate_route}

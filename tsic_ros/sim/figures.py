@@ -7,24 +7,26 @@ import numpy as np
 from tsic_ros.sim.experiments import TABLE3_RATIOS
 
 
-def _pyplot():
+def pyplot():
+    """matplotlib.pyplot on the Agg backend (files only, no display)."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
     return plt
 
 
-def _save(fig, out_dir, name):
+def save_figure(fig, out_dir, name):
+    """Write `fig` as `out_dir/name` (PNG), close it; returns the path."""
     path = os.path.join(out_dir, name)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    _pyplot().close(fig)
+    pyplot().close(fig)
     return path
 
 
 def friction_figure(summary, out_dir):
     """Fig. 4: DOB-measured friction per speed and the fitted model."""
-    plt = _pyplot()
+    plt = pyplot()
     pts = np.array(summary['points'])
     fit = summary['identified']
     w = np.linspace(pts[:, 0].min(), pts[:, 0].max(), 400)
@@ -35,12 +37,12 @@ def friction_figure(summary, out_dir):
     ax.set_ylabel('friction torque [mN·m]')
     ax.grid(True)
     ax.legend()
-    return [_save(fig, out_dir, 'fig04_friction.png')]
+    return [save_figure(fig, out_dir, 'fig04_friction.png')]
 
 
 def table3_figures(summary, runs, out_dir):
     """Figs. 7, 8 (the six cases) and 10 (the proposed Kf)."""
-    plt = _pyplot()
+    plt = pyplot()
     paths = []
     for key, name, title in (('tracking', 'fig07_tracking.png', 'Trajectory tracking'),
                              ('weight', 'fig08_weight.png', 'External torque response')):
@@ -54,7 +56,7 @@ def table3_figures(summary, runs, out_dir):
         ax.set_ylabel('load angle [rad]')
         ax.grid(True)
         ax.legend(fontsize=8)
-        paths.append(_save(fig, out_dir, name))
+        paths.append(save_figure(fig, out_dir, name))
     fig, axes = plt.subplots(2, 2, figsize=(10, 6), sharex='col')
     for col, key in enumerate(('tracking', 'weight')):
         run = runs[key][-1]
@@ -68,13 +70,13 @@ def table3_figures(summary, runs, out_dir):
         axes[1, col].set_xlabel('time [s]')
         for ax in axes[:, col]:
             ax.grid(True)
-    paths.append(_save(fig, out_dir, 'fig10_proposed_kf.png'))
+    paths.append(save_figure(fig, out_dir, 'fig10_proposed_kf.png'))
     return paths
 
 
 def contact_figures(runs, out_dir):
     """Figs. 12 (torques) and 13 (angle, Kf, angular transmission error) near contact."""
-    plt = _pyplot()
+    plt = pyplot()
     base = runs['without']
     onset = np.argmax(base['tau_contact_nm'] > 0.0)
     t0 = base['t_s'][onset]
@@ -89,7 +91,7 @@ def contact_figures(runs, out_dir):
     ax.set_ylabel('torque [N·m]')
     ax.grid(True)
     ax.legend(fontsize=8)
-    paths = [_save(fig, out_dir, 'fig12_contact_torque.png')]
+    paths = [save_figure(fig, out_dir, 'fig12_contact_torque.png')]
     fig, axes = plt.subplots(3, 1, figsize=(7, 7), sharex=True)
     wide = (base['t_s'] > t0 - 0.1) & (base['t_s'] < t0 + 0.3)
     for name, style in (('without', '-'), ('with', '--')):
@@ -106,13 +108,13 @@ def contact_figures(runs, out_dir):
     for ax in axes:
         ax.grid(True)
         ax.legend(fontsize=8)
-    paths.append(_save(fig, out_dir, 'fig13_contact_angle.png'))
+    paths.append(save_figure(fig, out_dir, 'fig13_contact_angle.png'))
     return paths
 
 
 def rest_figure(runs, out_dir, n):
     """θl, θm/n and τm at rest, one column per feedback law (without / with gravity)."""
-    plt = _pyplot()
+    plt = pyplot()
     laws = list(runs)
     fig, axes = plt.subplots(3, len(laws), figsize=(3.2 * len(laws), 7), sharex=True,
                              squeeze=False)
@@ -134,7 +136,7 @@ def rest_figure(runs, out_dir, n):
     axes[0, 0].legend(fontsize=8)
     for ax in axes.flat:
         ax.grid(True)
-    return [_save(fig, out_dir, 'rest.png')]
+    return [save_figure(fig, out_dir, 'rest.png')]
 
 
 def experiment_figures(name, summary, runs, out_dir, n=75.8):
