@@ -12,3 +12,15 @@ import os
 os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 
 collect_ignore = [] if os.environ.get('TSIC_VCAN_GUEST') == '1' else ['integration/vcan']
+
+import pytest  # noqa: E402 (after the environment is set)
+
+
+@pytest.fixture(scope='session')
+def stability_at_defaults():
+    """One run of `stability()` at the defaults (~1 min), shared by the tests that read it:
+    the analysis's own (test_stability) and the CLI's output of it (test_experiment_cli)."""
+    from tsic_ros.sim.experiments import Setup
+    from tsic_ros.sim.stability import stability
+
+    return stability(Setup.from_config({}))

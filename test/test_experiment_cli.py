@@ -37,6 +37,25 @@ def test_rest_json_has_the_issue_fields(capsys, tmp_path):
     assert (tmp_path / 'rest.png').stat().st_size > 1000
 
 
+def test_stability_json_has_the_issue_fields(capsys, monkeypatch, stability_at_defaults):
+    """The CLI's JSON of the analysis; the analysis ran once for the session (the same
+    defaults), and test_stability checks its content."""
+    from tsic_ros.sim import experiments
+
+    monkeypatch.setitem(experiments.EXPERIMENTS, 'stability', lambda s: stability_at_defaults)
+    assert main(['stability', '--json']) == 0
+    out = json.loads(capsys.readouterr().out)
+    df = out['describing_function']
+    assert df['paper']['predicted']['period_s'] > 0.0 and 'amplitude_rad' in \
+        df['paper']['simulated']
+    assert df['dual_hold'] == dict(df['dual_hold'], predicted=None, simulated=None)
+    checks = out['linear']['checks']
+    assert out['linear']['boundary_jc_over_jn'] and len(checks) >= 6
+    for check in checks:
+        assert {'jc_over_jn', 'delay_cycles', 'predicted_stable', 'simulated_stable'} \
+            <= set(check)
+
+
 @pytest.mark.parametrize('args, words', [
     (['--set', 'control.bogus=1'], 'control.bogus'),
     (['--set', 'plant.ks_nm_rad=-5'], 'plant.ks_nm_rad'),

@@ -54,6 +54,10 @@ def test_table3_trends_at_defaults():
     assert summary['Jn'] == pytest.approx(1.03e-2 + 3.33e-6 * 75.8 ** 2)
 
 
+def test_table3_trends_at_the_nodes_rate():
+    check_table3(table3(setup_with(loop={'rate_hz': 1000.0}))[0])
+
+
 @pytest.mark.parametrize('plant', [{'ks_nm_rad': 1500.0}, {'backlash_arcmin': 40.0}])
 def test_table3_trends_off_defaults(plant):
     check_table3(table3(setup_with(plant=plant))[0])
@@ -157,11 +161,20 @@ def test_gravity_model_holds_and_a_wrong_mass_yields_by_its_residual(rate_hz):
 
 def test_gravity_model_still_yields_to_an_unmodelled_weight():
     """Fig. 8 with the link's weight modelled: the hung weight is contact, and Kf yields."""
-    plain = table3(setup_with())[0]['proposed']
-    heavy = table3(setup_with(scenario={'gravity': True},
-                              control={'gravity_model': True}))[0]['proposed']
-    assert heavy['response'] == 'flexible motion'
-    assert heavy['deflection_rad'] >= 0.5 * plain['deflection_rad']
+    from tsic_ros.sim.experiments import weight_job, weight_response
+    from tsic_ros.sim.simulate import simulate
+
+    plain = setup_with()
+    heavy = setup_with(scenario={'gravity': True}, control={'gravity_model': True})
+    (plain_deflection, _, _), (deflection, stable, response) = (
+        weight_response(s, simulate(*weight_job(s, s.control))) for s in (plain, heavy))
+    assert stable and response == 'flexible motion'
+    assert deflection >= 0.5 * plain_deflection
+    # Without the model the link sinks under its own weight before the weight is hung.
+    unmodelled = heavy.control.replace(gravity_model=False)
+    run = simulate(*weight_job(heavy, unmodelled))
+    before = run['t_s'] < heavy.experiment.weight_time_s
+    assert np.max(np.abs(run['theta_l_rad'][before])) > 2e-3
 
 
 @pytest.mark.parametrize('rate_hz, least_pct', [(10000.0, 10.0), (1000.0, 8.0)])

@@ -13,7 +13,7 @@ from tsic_ros.control.joint_controller import JointController
 from tsic_ros.sim.experiments import Setup
 from tsic_ros.sim.stability import (CYCLE_MAX_PERIOD_S, GearDeadZone, classify_cycle,
                                     controller_ss, friction_df, plant_ss, spectral_radius,
-                                    stability, stability_table)
+                                    stability_table)
 from tsic_ros.sim.stability_figures import stability_figures
 
 TOLERANCE = 0.2   # a predicted period is met within 20 %
@@ -25,8 +25,8 @@ def setup():
 
 
 @pytest.fixture(scope='module')
-def result(setup):
-    return stability(setup)
+def result(stability_at_defaults):
+    return stability_at_defaults
 
 
 def test_schema_and_json(result):

@@ -153,7 +153,7 @@ def _tracking_job(setup, ctrl):
     return ctrl, setup.plant, setup.scenario, traj, duration, 10
 
 
-def _weight_job(setup, ctrl):
+def weight_job(setup, ctrl):
     ex = setup.experiment
     scenario = dataclasses.replace(
         setup.scenario, weight_mass_kg=ex.weight_mass_kg, weight_radius_m=ex.weight_radius_m,
@@ -161,7 +161,7 @@ def _weight_job(setup, ctrl):
     return ctrl, setup.plant, scenario, Trajectory([0.0], [0.0]), ex.weight_duration_s, 10
 
 
-def _weight_response(setup, run):
+def weight_response(setup, run):
     """Deflection under the weight and the paper's verdict on the response."""
     ex = setup.experiment
     err = run['theta_cmd_rad'] - run['theta_l_rad']
@@ -185,17 +185,17 @@ def table3(setup):
     ctrls = [setup.control.replace(kf_mode='fixed', jc_fixed_kgm2=ratio * jn)
              for ratio in TABLE3_RATIOS]
     ctrls.append(setup.control.replace(kf_mode='schedule'))
-    jobs = [_tracking_job(setup, c) for c in ctrls] + [_weight_job(setup, c) for c in ctrls]
+    jobs = [_tracking_job(setup, c) for c in ctrls] + [weight_job(setup, c) for c in ctrls]
     runs = simulate_all(setup, jobs)
     tracks, weights = runs[:len(ctrls)], runs[len(ctrls):]
     rows = []
     for i, ratio in enumerate(TABLE3_RATIOS):
-        deflection, stable, response = _weight_response(setup, weights[i])
+        deflection, stable, response = weight_response(setup, weights[i])
         rows.append({
             'case': i + 1, 'ratio': ratio, 'Jc': ratio * jn,
             'rmse_rad': _rms(tracks[i]['theta_cmd_rad'] - tracks[i]['theta_l_rad']),
             'deflection_rad': deflection, 'stable': stable, 'response': response})
-    deflection, stable, response = _weight_response(setup, weights[-1])
+    deflection, stable, response = weight_response(setup, weights[-1])
     proposed = {
         'rmse_rad': _rms(tracks[-1]['theta_cmd_rad'] - tracks[-1]['theta_l_rad']),
         'deflection_rad': deflection, 'stable': stable, 'response': response,
