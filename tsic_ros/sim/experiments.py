@@ -360,23 +360,48 @@ def periodicity(t_s, x):
     return p2p, mean, float(slope)
 
 
+def classify_cycle(run, n, window_s=ExperimentParams.rest_window_s,
+                   threshold_rad=ExperimentParams.rest_cycle_p2p_rad):
+    """Is there a limit cycle in the last `window_s` of `run` (a :func:`simulate` record)?
+
+    A cycle: the load or the motor (θm/n), detrended, moves more than `threshold_rad`
+    p2p, periodically (:func:`periodicity`).
+
+    :param n: the plant's reduction ratio
+    :returns: ({'period_s', 'amplitude_rad' (half the p2p of θl)} or None, details: the
+        p2p of θl and θm/n, and per signal its detrended p2p, drift and period)
+    """
+    t = run['t_s']
+    keep = t >= t[-1] - window_s
+    t = t[keep]
+    load = run['theta_l_rad'][keep]
+    motor = run['theta_m_rad'][keep] / n
+    details = {'load_p2p_rad': float(np.ptp(load)), 'motor_p2p_rad': float(np.ptp(motor))}
+    period = None
+    for name, x in (('load', load), ('motor', motor)):
+        p2p, per, drift = periodicity(t, x)
+        details[f'{name}_detrended_p2p_rad'] = p2p
+        details[f'{name}_drift_rad_s'] = drift
+        details[f'{name}_period_s'] = per
+        if period is None and per is not None and p2p > threshold_rad:
+            period = per
+    if period is None:
+        return None, details
+    return {'period_s': period, 'amplitude_rad': 0.5 * details['load_p2p_rad']}, details
+
+
 def rest_metrics(setup, run):
     """Peak-to-peak of θl and θm/n, the largest |θcmd − θl| and the cycle's period over
     the last `rest_window_s` of a rest run (rad, s; period None without a cycle)."""
     ex = setup.experiment
+    cycle, details = classify_cycle(run, setup.plant.n, ex.rest_window_s,
+                                    ex.rest_cycle_p2p_rad)
     t = run['t_s']
     window = t >= t[-1] - ex.rest_window_s
-    load = run['theta_l_rad'][window]
-    motor = run['theta_m_rad'][window] / setup.plant.n
-    load_p2p, motor_p2p = float(np.ptp(load)), float(np.ptp(motor))
-    period = None
-    for x in (load, motor):
-        p2p, found, _ = periodicity(t[window], x)
-        if period is None and found is not None and p2p > ex.rest_cycle_p2p_rad:
-            period = found
-    return {'load_p2p_rad': load_p2p, 'motor_p2p_rad': motor_p2p,
-            'static_error_rad': float(np.max(np.abs(run['theta_cmd_rad'][window] - load))),
-            'period_s': period}
+    error = run['theta_cmd_rad'][window] - run['theta_l_rad'][window]
+    return {'load_p2p_rad': details['load_p2p_rad'], 'motor_p2p_rad': details['motor_p2p_rad'],
+            'static_error_rad': float(np.max(np.abs(error))),
+            'period_s': None if cycle is None else cycle['period_s']}
 
 
 def rest(setup):

@@ -139,10 +139,10 @@ def rest_figure(runs, out_dir, n):
     return [save_figure(fig, out_dir, 'rest.png')]
 
 
-def experiment_figures(name, summary, runs, out_dir, n=75.8):
+def experiment_figures(name, summary, runs, out_dir, n):
     """Write the figures of experiment `name` into `out_dir`; returns their paths.
 
-    :param n: the plant's reduction ratio (for θm/n)
+    :param n: the plant's reduction ratio (for θm/n in the rest figure)
     """
     os.makedirs(out_dir, exist_ok=True)
     if name == 'friction':

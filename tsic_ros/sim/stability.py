@@ -123,7 +123,8 @@ from scipy.optimize import brentq, fsolve
 
 from tsic_ros.control.feedback import FEEDBACKS
 from tsic_ros.control.trajectory import point_to_point
-from tsic_ros.sim.experiments import CYCLES_IN_WINDOW, periodicity
+from tsic_ros.sim.experiments import (CYCLES_IN_WINDOW, ExperimentParams, classify_cycle,
+                                      periodicity)
 
 __all__ = ['CYCLE_MAX_PERIOD_S', 'classify_cycle', 'closed_loop', 'controller_ss', 'delay_onset',
            'delay_ss', 'friction_df', 'gear_cut_loop', 'gear_loop_h', 'GearDeadZone',
@@ -134,11 +135,9 @@ __all__ = ['CYCLE_MAX_PERIOD_S', 'classify_cycle', 'closed_loop', 'controller_ss
 TWO_PI = 2.0 * math.pi
 
 # -- the rest run and what counts as a cycle -------------------------------------------
-# The rest runs are experiments.rest_job's (its `rest_*` parameters); judged on the last
-# REST_WINDOW_S of the hold, where a cycle moves the load or the motor more than
-# CYCLE_P2P_RAD (the defaults of ExperimentParams).
-REST_WINDOW_S = 5.0
-CYCLE_P2P_RAD = 0.05e-3
+# The rest runs are experiments.rest_job's, judged by experiments.classify_cycle on the
+# last `rest_window_s` of the hold (ExperimentParams' defaults).
+REST_WINDOW_S = ExperimentParams.rest_window_s
 # A cycle shows at least CYCLES_IN_WINDOW periods in the window; slower solutions of the
 # balance, and slower motion in the simulation, are a drift, not a limit cycle.
 CYCLE_MAX_PERIOD_S = REST_WINDOW_S / CYCLES_IN_WINDOW
@@ -530,34 +529,6 @@ def plain_describing_function(cp, pp, feedback, omega=None):
 def _rest_scenario(setup):
     return dataclasses.replace(setup.scenario, gravity=False, weight_mass_kg=0.0, wall=False,
                                user_torque_nm=0.0, theta_l0_rad=0.0)
-
-
-def classify_cycle(run, n, window_s=REST_WINDOW_S, threshold_rad=CYCLE_P2P_RAD):
-    """Is there a limit cycle in the last `window_s` of `run` (a :func:`simulate` record)?
-
-    A cycle: the load or the motor (θm/n), detrended, moves more than `threshold_rad`
-    p2p, periodically (at least three up-crossings whose periods agree within
-    experiments.CYCLE_MAX_CV, the period at most :data:`CYCLE_MAX_PERIOD_S`).
-
-    :returns: ({'period_s', 'amplitude_rad' (half the p2p of θl)} or None, details)
-    """
-    t = run['t_s']
-    keep = t >= t[-1] - window_s
-    t = t[keep]
-    load = run['theta_l_rad'][keep]
-    motor = run['theta_m_rad'][keep] / n
-    details = {'load_p2p_rad': float(np.ptp(load)), 'motor_p2p_rad': float(np.ptp(motor))}
-    period = None
-    for name, x in (('load', load), ('motor', motor)):
-        p2p, per, drift = periodicity(t, x)
-        details[f'{name}_detrended_p2p_rad'] = p2p
-        details[f'{name}_drift_rad_s'] = drift
-        details[f'{name}_period_s'] = per
-        if period is None and per is not None and p2p > threshold_rad:
-            period = per
-    if period is None:
-        return None, details
-    return {'period_s': period, 'amplitude_rad': 0.5 * details['load_p2p_rad']}, details
 
 
 # == 2. the linear discrete-time loop at a fixed Jc ====================================
