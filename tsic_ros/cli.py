@@ -16,6 +16,8 @@ _ENTRIES = {
     'experiment': 'tsic_ros.sim.experiment_cli',
     'demo': 'tsic_ros.tools.demo',
     'bench': 'tsic_ros.tools.bench',
+    'move': 'tsic_ros.nodes.move_cli',
+    'rig': 'tsic_ros.tools.rig',
 }
 
 
@@ -66,3 +68,11 @@ def demo():
 
 def bench():
     return _run('bench')
+
+
+def move():
+    return _run('move')
+
+
+def rig():
+    return _run('rig')
