@@ -10,20 +10,26 @@ usage error from :class:`ArgumentParser`) or an OSError (a file that cannot be w
 becomes `tsic-NAME: error: <message>` on one line and exit status 2; Ctrl-C exits 130 and
 a closed pipe (`tsic-analyze BAG | head`) 0, without a traceback. Anything else is a bug
 and keeps its traceback.
+
+A tool that starts processes of its own passes :func:`die_with_parent` as their
+`preexec_fn`, so that none outlives it, however it ends.
 """
 
 import argparse
 import os
+import signal
 import sys
 
 from tsic_ros.exceptions import TsicError, UsageError
 
-__all__ = ['EXIT_INTERRUPTED', 'EXIT_USAGE', 'ArgumentParser', 'note', 'one_line',
-           'run_cli']
+__all__ = ['EXIT_INTERRUPTED', 'EXIT_USAGE', 'ArgumentParser', 'die_with_parent', 'note',
+           'one_line', 'run_cli']
 
 EXIT_USAGE = 2
 # 128 + SIGINT, as a shell reports a command stopped by Ctrl-C.
 EXIT_INTERRUPTED = 130
+# prctl(2): the signal the kernel sends a process when the thread that started it ends.
+_PR_SET_PDEATHSIG = 1
 
 
 def one_line(exc):
@@ -66,3 +72,32 @@ class ArgumentParser(argparse.ArgumentParser):
 def note(prog, message):
     """One informational line `prog: note: message` on stderr (e.g. at --verbose)."""
     print(f'{prog}: note: {message}', file=sys.stderr)
+
+
+def die_with_parent(sig=signal.SIGTERM):
+    """A `preexec_fn` for :class:`subprocess.Popen`: the child gets `sig` when its parent
+    dies, SIGKILL included (Linux; None elsewhere, which Popen takes as none).
+
+    The kernel sends it when the *thread* that called Popen ends: start children from the
+    main thread, or from one that lives as long as they should.
+    """
+    if not sys.platform.startswith('linux'):
+        return None
+    import ctypes
+
+    # Looked up before the fork: the child runs as little as it can before its exec.
+    libc = ctypes.CDLL(None, use_errno=True)
+    prctl, set_handler = libc.prctl, libc.signal
+    set_handler.restype = ctypes.c_void_p
+    parent = os.getpid()
+    # A handler of ours would catch `sig` in the child until its exec (where it lapses)
+    # and the child would live on; a signal we ignore stays ignored, as exec keeps it.
+    caught = callable(signal.getsignal(sig))
+
+    def preexec():
+        if caught:
+            set_handler(ctypes.c_int(sig), ctypes.c_void_p(0))  # SIG_DFL
+        prctl(ctypes.c_int(_PR_SET_PDEATHSIG), ctypes.c_ulong(sig))
+        if os.getppid() != parent:  # it died before the prctl: nobody will tell us
+            os._exit(128 + sig)
+    return preexec

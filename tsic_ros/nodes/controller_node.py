@@ -21,7 +21,7 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from tsic_ros import topics
-from tsic_ros.console import run_cli
+from tsic_ros.console import one_line, run_cli
 from tsic_ros.control.command import joint_points, joint_setpoint, trajectory_from_points
 from tsic_ros.control.joint_controller import STRUCTURAL, JointController
 from tsic_ros.exceptions import ConfigError, TsicError
@@ -56,6 +56,9 @@ class ControllerNode(Node):
             name: ros_params.declare_dataclass(self, name, sections.SECTIONS[name](),
                                                skip=('ts_s',))
             for name in SECTIONS}
+        # Bad start-up parameters (an unknown interface, a value its section rejects) are
+        # a ConfigError now, not a failed configure later.
+        self._build()
         # What the transitions own: configure opens the bus, the link and the sample
         # publishers, activate the loop; _release() gives all of them back.
         self._transport = None
@@ -63,6 +66,8 @@ class ControllerNode(Node):
         self._samples = None
         self._loop = None
         self._joint = None
+        # Why the last configure failed; /diagnostics says ERROR until one succeeds.
+        self._configure_error = None
         self.rejected_inputs = 0
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
@@ -99,9 +104,11 @@ class ControllerNode(Node):
 
         :raises ConfigError: naming the parameter.
         """
-        return sections.joint_parameters({
+        joint = sections.joint_parameters({
             name: ros_params.read_section(self, name, self._names[name], overrides)
             for name in SECTIONS})
+        ros_params.check_interface(joint.can.interface)
+        return joint
 
     def _validate_parameters(self, parameters):
         overrides = {p.name: p.value for p in parameters}
@@ -133,8 +140,10 @@ class ControllerNode(Node):
     def on_configure(self, state):
         """Validate the parameters, open the bus and create the sample publishers.
 
-        FAILURE: a parameter is invalid or the bus cannot be opened (logged with the
-        reason); the node stays unconfigured and holds nothing.
+        FAILURE: a parameter is invalid or the bus cannot be opened: logged on one line,
+        /diagnostics ERROR with the reason until a configure succeeds; the node stays
+        unconfigured (a manager, or `autostart`'s user, may fix the bus and configure
+        again) and holds nothing.
         """
         try:
             joint = self._joint = self._build()
@@ -146,9 +155,12 @@ class ControllerNode(Node):
             self._samples = SamplePublisher(self, self.joint_name, joint.control.n,
                                             joint.publish)
         except TsicError as exc:
-            self.get_logger().error(f'configure failed: {exc}')
+            self._configure_error = one_line(exc)
+            self.get_logger().error(f'configure failed: {self._configure_error}')
             self._release()
+            self._publish_diagnostics()
             return TransitionCallbackReturn.FAILURE
+        self._configure_error = None
         self.get_logger().info(
             f'configured: CAN {self._transport.name} node {self._link.node_id}, '
             f'{joint.loop.mode} at {joint.loop.rate_hz:g} Hz')
@@ -277,6 +289,8 @@ class ControllerNode(Node):
                 level, message = DiagnosticStatus.WARN, 'loop stopped'
         else:
             level, message = DiagnosticStatus.WARN, 'not active'
+        if self._configure_error is not None:  # unconfigured since: that is the news
+            level, message = DiagnosticStatus.ERROR, f'configure failed: {self._configure_error}'
         self._pub_diag.publish(messages.diagnostics(
             self.get_clock().now().to_msg(), f'tsic_ros: {self.get_name()}', self.joint_name,
             level, message, values))
@@ -288,10 +302,10 @@ def main(args=None):
 
 
 def _spin(args):
-    rclpy.init(args=args)
+    ros_params.init(args)
     node = None
     try:
-        with ros_params.parameter_errors():
+        with ros_params.starting_node():
             node = ControllerNode()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):

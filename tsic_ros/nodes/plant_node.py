@@ -86,9 +86,11 @@ class PlantNode(Node):
 
         :raises ConfigError: naming the parameter.
         """
-        return sections.joint_parameters({
+        joint = sections.joint_parameters({
             name: ros_params.read_section(self, name, self._names[name], overrides)
             for name in SECTIONS})
+        ros_params.check_interface(joint.can.interface)
+        return joint
 
     def _validate(self, parameters):
         overrides = {p.name: p.value for p in parameters}
@@ -161,10 +163,10 @@ def main(args=None):
 
 
 def _spin(args):
-    rclpy.init(args=args)
+    ros_params.init(args)
     node = None
     try:
-        with ros_params.parameter_errors():
+        with ros_params.starting_node():
             node = PlantNode()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -30,7 +30,6 @@ import rclpy
 from rcl_interfaces.msg import (
     FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType)
 from rclpy.callback_groups import CallbackGroup
-from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.guard_condition import GuardCondition
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
@@ -150,10 +149,8 @@ class RecorderNode(Node):
     # --- parameters ------------------------------------------------------------------------
 
     def _declare_parameters(self):
-        try:
+        with ros_params.parameter_errors():  # out of range, wrong type: say which, in a line
             self._declare_all()
-        except ParameterException as err:  # out of range, wrong type: say which, in a line
-            raise ConfigError(' '.join(str(err).split())) from None
 
     def _declare_all(self):
         string, integer, double = (ParameterType.PARAMETER_STRING,
@@ -418,11 +415,11 @@ def main(args=None):
 
 
 def _spin(args):
-    rclpy.init(args=args)
+    ros_params.init(args)
     node = None
     code = 0
     try:
-        with ros_params.parameter_errors():
+        with ros_params.starting_node():
             node = RecorderNode()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):

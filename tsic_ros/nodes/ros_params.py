@@ -4,14 +4,30 @@ Descriptions carry the unit (taken from the field name's suffix) and the range t
 dataclass declares on the field (`tsic_ros.validation.ranged`); validation itself is the
 dataclass's, so the node, the offline tools and the YAML files all reject the same values
 with the same message.
+
+The executables start with :func:`init` and build their node under
+:func:`starting_node`: bad start-up input (a parameter out of range or of the wrong
+type, a parameter file missing or malformed, a malformed `--ros-args` rule) is then a
+:class:`~tsic_ros.exceptions.ConfigError` naming it, which `console.run_cli` turns into
+one line and exit status 2.
 """
 
+import ast
 import contextlib
 import dataclasses
+import os
+import re
+import sys
+import tempfile
 
+import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-from rclpy.exceptions import ParameterException
+from rclpy.exceptions import (
+    InvalidParameterTypeException, InvalidParameterValueException, ParameterException)
+from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 
+from tsic_ros.console import one_line
 from tsic_ros.exceptions import ConfigError
 from tsic_ros.validation import ranges_of
 
@@ -78,6 +94,96 @@ def read_section(node, prefix, names, overrides=None):
     return values
 
 
+# rclpy's wording (rclpy/node.py, rclpy/exceptions.py), reworded when it matches.
+# ParameterException appends ': NAME' to the reason.
+_OUT_OF_RANGE = re.compile(
+    r'Parameter (\S+) out of range\.? Min: (\S+), Max: (\S+), value: (.*?)(?:: \1)?$')
+_WRONG_TYPE = re.compile(r"Trying to set parameter '(.+?)' to '(.*)' of type '(\w+)', "
+                         r"expecting type '(\w+)'")
+# rcl's: "Couldn't parse params file: '--params-file PATH'. Error: WHY, at FILE.c:LINE".
+_PARAMS_FILE = re.compile(r"Couldn't parse params file: '--params-file (.*)'\. Error: (.*)")
+_SOURCE_LOCATION = re.compile(r',? at \S+\.c:\d+')
+
+
+def parameter_message(exc):
+    """One line naming the parameter of rclpy's ParameterException `exc`."""
+    text = one_line(exc)
+    if isinstance(exc, InvalidParameterValueException):
+        match = _OUT_OF_RANGE.search(text)
+        if match:
+            name, low, high, value = match.groups()
+            return f'parameter {name}: {value} is out of range [{low}, {high}]'
+    elif isinstance(exc, InvalidParameterTypeException):
+        match = _WRONG_TYPE.search(text)
+        if match:
+            name, value, got, expected = match.groups()
+            # `-p x:=1` is an integer: a double wants the point.
+            hint = f' (write {value}.0)' if (got, expected) == ('INTEGER', 'DOUBLE') else ''
+            return f'parameter {name}: {value} is {got}, expected {expected}{hint}'
+    return text
+
+
+def rcl_message(exc):
+    """One line for rcl's RCLError `exc` at init, naming the argument or file."""
+    text = one_line(_SOURCE_LOCATION.sub('', str(exc)))
+    text = text.removeprefix('failed to initialize rcl: ')
+    match = _PARAMS_FILE.search(text)
+    if not match:
+        return text
+    path, reason = match.groups()
+    try:
+        with open(path, 'rb'):
+            pass
+    except OSError as err:  # rcl says only "Error opening YAML file"
+        reason = err.strerror
+    return f'parameter file {path}: {reason}'
+
+
+@contextlib.contextmanager
+def _stderr_held():
+    """Hold what is written to file descriptor 2 meanwhile (C code included); yields the
+    file that holds it."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as held:
+        os.dup2(held.fileno(), 2)
+        try:
+            yield held
+        finally:
+            sys.stderr.flush()
+            os.dup2(saved, 2)
+            os.close(saved)
+
+
+def init(args=None):
+    """`rclpy.init(args=args)`, whose bad `--ros-args` (a parameter file missing or
+    malformed, a malformed `-p` rule, an unknown argument) raise ConfigError.
+
+    :raises ConfigError: naming the argument or the file.
+    """
+    # rcl logs "Failed to parse global arguments" on stderr before it raises: one line
+    # of ours says it better. What it writes on success is passed on.
+    with _stderr_held() as held:
+        try:
+            rclpy.init(args=args)
+        except _rclpy.RCLError as exc:
+            raise ConfigError(rcl_message(exc)) from None
+        except _rclpy.UnknownROSArgsError as exc:
+            raise ConfigError(f'unknown ROS argument: {_unknown(exc)}') from None
+        held.seek(0)
+        passed_on = held.read()
+    if passed_on:
+        os.write(2, passed_on)
+
+
+def _unknown(exc):
+    text = str(exc)  # rclpy gives the list's repr: "['--bogus']"
+    try:
+        return ' '.join(ast.literal_eval(text))
+    except (ValueError, SyntaxError, TypeError):
+        return text
+
+
 @contextlib.contextmanager
 def parameter_errors():
     """Turn rclpy's parameter exceptions (a value outside its descriptor's range, a wrong
@@ -88,4 +194,35 @@ def parameter_errors():
     try:
         yield
     except ParameterException as exc:
-        raise ConfigError(str(exc)) from None
+        raise ConfigError(parameter_message(exc)) from None
+
+
+@contextlib.contextmanager
+def starting_node():
+    """Where an executable builds its node: :func:`parameter_errors`, and an error caused
+    by a SIGINT or SIGTERM meanwhile is ExternalShutdownException, a stop.
+
+    :raises ConfigError: naming the parameter.
+    """
+    try:
+        with parameter_errors():
+            yield
+    except Exception:
+        if rclpy.ok():
+            raise
+        # rclpy's signal handler shut the context down under the node being built (a
+        # launcher stopping us at once): its RCLError is no fault of the input.
+        raise ExternalShutdownException() from None
+
+
+def check_interface(interface, name='parameter can.interface'):
+    """Raise ConfigError unless python-can knows `interface`, before anything opens it.
+
+    :param name: what the user set it with, which starts the message
+    :raises ConfigError: naming it and the interfaces there are.
+    """
+    from can.interfaces import VALID_INTERFACES
+
+    if interface not in VALID_INTERFACES:
+        raise ConfigError(f'{name}: {interface!r} is not a python-can interface '
+                          f'(one of {", ".join(sorted(VALID_INTERFACES))})')

@@ -9,7 +9,6 @@ writes each run to a rosbag2 MCAP bag under `runs/`, and the analysis reads them
 3. the same contact with it; then `tsic-analyze compare` of the two contact bags.
 """
 
-import argparse
 import datetime
 import os
 import signal
@@ -18,7 +17,7 @@ import sys
 import time
 
 from tsic_ros import topics
-from tsic_ros.console import run_cli
+from tsic_ros.console import ArgumentParser, die_with_parent, run_cli
 from tsic_ros.exceptions import TsicError
 
 WALL_RAD = 1.6
@@ -40,11 +39,13 @@ def _progress(label, duration_s, start_s):
 def _start_recorder(bag):
     cmd = [os.path.join(os.path.dirname(sys.executable), 'tsic-recorder'), '--ros-args',
            '-p', f'bag:={bag}', '-p', 'use_sim_time:=true', '--log-level', 'warn']
-    return subprocess.Popen(cmd)
+    return subprocess.Popen(cmd, preexec_fn=die_with_parent())
 
 
 def _stop_recorder(proc):
-    proc.send_signal(signal.SIGINT)
+    # SIGTERM, not SIGINT: it stops a recording as SIGINT does, and a recorder still
+    # importing (the demo stopped at once) dies of it quietly, without a traceback.
+    proc.send_signal(signal.SIGTERM)
     try:
         return proc.wait(60)
     except subprocess.TimeoutExpired:
@@ -94,7 +95,8 @@ class _Analysis:
         self.title = title
         exe = os.path.join(os.path.dirname(sys.executable), 'tsic-analyze')
         self._proc = subprocess.Popen([exe, *argv], stdout=subprocess.PIPE,
-                                      stderr=subprocess.PIPE, text=True)
+                                      stderr=subprocess.PIPE, text=True,
+                                      preexec_fn=die_with_parent())
 
     def report(self):
         """Print its output under its title; returns its exit code."""
@@ -150,7 +152,14 @@ def run(args):
 
 
 def main(argv=None):
-    parser = argparse.ArgumentParser(prog='tsic-demo', description=__doc__.split('\n')[0])
+    # A SIGTERM stops the demo as Ctrl-C does: its recorder and analyses stop with it
+    # (and die with it, by die_with_parent, if it is killed outright).
+    signal.signal(signal.SIGTERM, _interrupt)
+    return run_cli('tsic-demo', _main, argv)
+
+
+def _main(argv):
+    parser = ArgumentParser(prog='tsic-demo', description=__doc__.split('\n')[0])
     parser.add_argument('--interface', default='virtual', help='python-can interface')
     parser.add_argument('--channel', default=None,
                         help='CAN channel (default: a private virtual channel)')
@@ -158,9 +167,11 @@ def main(argv=None):
     args = parser.parse_args(argv)
     if args.interface != 'virtual' and not args.channel:
         parser.error('--channel is needed with a real interface (e.g. vcan0)')
-    # A SIGTERM stops the demo as Ctrl-C does: its recorder and analyses stop with it.
-    signal.signal(signal.SIGTERM, _interrupt)
-    return run_cli('tsic-demo', run, args)
+    from tsic_ros.nodes.ros_params import check_interface
+
+    # Before any folder or process: an unknown interface is one line, nothing left behind.
+    check_interface(args.interface, '--interface')
+    return run(args)
 
 
 def _interrupt(signum, frame):
