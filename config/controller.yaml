@@ -12,6 +12,8 @@ controller:
     encoder:
       counts_per_rev_m: 65536
       counts_per_rev_l: 1048576
+      direction_m: 1          # +1, or -1 for an encoder that counts against the joint's
+      direction_l: 1          # positive sense (tsic-calibrate checks both)
     loop:
       mode: timer             # timer (absolute deadlines) | free_run (lockstep, tests)
       rate_hz: 1000.0

@@ -1,5 +1,6 @@
 """The composed joint controller: one `step()` per control period (SPEC §3, steps 1–8)."""
 
+import math
 from typing import NamedTuple
 
 from tsic_ros.exceptions import ConfigError
@@ -17,6 +18,14 @@ from tsic_ros.control.medob import MultiEncoderObserver
 # Parameters that size the filters' state: changing them needs a fresh controller.
 STRUCTURAL = ('ts_s', 'n', 'jm_kgm2', 'jl_kgm2', 'g_pd_rad_s', 'g_dob_rad_s', 'g_medob_rad_s',
               'omega_tau_rad_s', 'zeta_tau', 'feedback', 'blend_rad_s')
+_INPUTS = ('theta_m_rad', 'theta_l_rad', 'theta_cmd_rad', 'omega_cmd_rad_s', 'alpha_cmd_rad_s2')
+
+
+def _input_fault(*values):
+    """The fault reason for inputs whose sum is not finite, naming the bad ones."""
+    bad = ', '.join(f'{name} = {value!r}' for name, value in zip(_INPUTS, values)
+                    if not math.isfinite(value))
+    return f'non-finite controller input: {bad or "inputs beyond the float range"}'
 
 
 class ControllerState(NamedTuple):
@@ -110,12 +119,23 @@ class JointController:
         self._feedback.reset(theta_m_rad, theta_l_rad)
         self._tau_applied = 0.0
         self._fault = False
+        self._reason = ''
         self._last = None
 
     @property
     def fault(self):
-        """True once a step produced a non-finite torque; latched until `reset()`."""
+        """True once a step had a non-finite input or torque; latched until `reset()`."""
         return self._fault
+
+    @staticmethod
+    def rest_command_rad(theta_m_rad, theta_l_rad):
+        """The command that holds the joint where it is: the load angle, rad."""
+        return theta_l_rad
+
+    @property
+    def fault_reason(self):
+        """Why :attr:`fault` is set ('' while it is not)."""
+        return self._reason
 
     def step(self, theta_m_rad, theta_l_rad, theta_cmd_rad, omega_cmd_rad_s=0.0,
              alpha_cmd_rad_s2=0.0):
@@ -128,6 +148,15 @@ class JointController:
         :param alpha_cmd_rad_s2: acceleration command, used when `feedforward` is on
         :returns: the saturated motor torque command in N·m (0 after a fault)
         """
+        # A non-finite input faults in its own period, also where the law would not pass it
+        # on then (the first sample after a bare reset() only primes the derivatives; the
+        # acceleration command is unused without feed-forward). The sum is not finite iff
+        # an input is not (or the sum overflows, far beyond any angle): one test, no call.
+        total = theta_m_rad + theta_l_rad + theta_cmd_rad + omega_cmd_rad_s + alpha_cmd_rad_s2
+        if total - total != 0.0 and not self._fault:
+            self._fault = True
+            self._reason = _input_fault(theta_m_rad, theta_l_rad, theta_cmd_rad,
+                                        omega_cmd_rad_s, alpha_cmd_rad_s2)
         p = self.params
         tau_applied = self._tau_applied
         omega_m = self._pd_m.step(theta_m_rad)
@@ -162,7 +191,9 @@ class JointController:
         if tau_ref - tau_ref != 0.0:
             # NaN or infinity reached the law (bad input upstream): send nothing, say so.
             tau = 0.0
-            self._fault = True
+            if not self._fault:
+                self._fault = True
+                self._reason = 'controller produced a non-finite torque'
         elif tau_ref > tau_max:
             tau = tau_max
         elif tau_ref < -tau_max:

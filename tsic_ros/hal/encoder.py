@@ -69,14 +69,24 @@ _MAX_COUNTS = 2 ** 31 - 1
 
 @dataclasses.dataclass(frozen=True)
 class EncoderConfig:
-    """The two encoders' resolutions (the `encoder.*` parameters), counts per revolution."""
+    """The two encoders (the `encoder.*` parameters): counts per revolution and sense.
+
+    A direction is −1 when the encoder counts against the joint's positive sense;
+    `tsic-calibrate` reports a wrong one by name instead of guessing it.
+    """
 
     counts_per_rev_m: int = ranged(65536, 16, _MAX_COUNTS, 'motor encoder counts per rev')
     counts_per_rev_l: int = ranged(1048576, 16, _MAX_COUNTS, 'load encoder counts per rev')
+    direction_m: int = ranged(1, -1, 1, 'motor encoder sense, +1 or -1')
+    direction_l: int = ranged(1, -1, 1, 'load encoder sense, +1 or -1')
 
     def __post_init__(self):
         check_ranges(self)
+        for name in ('direction_m', 'direction_l'):
+            if getattr(self, name) not in (1, -1):
+                raise ConfigError(f'{name}: {getattr(self, name)!r} is not +1 or -1')
 
     def encoders(self):
         """(motor, load) :class:`Encoder` pair."""
-        return Encoder(self.counts_per_rev_m), Encoder(self.counts_per_rev_l)
+        return (Encoder(self.counts_per_rev_m, direction=self.direction_m),
+                Encoder(self.counts_per_rev_l, direction=self.direction_l))

@@ -494,6 +494,8 @@ class Actuator:
         self._sensor = (params.sensor_noise_nm, params.sensor_resolution_nm)
         self._counts_per_rad_m = params.counts_per_rev_m / TWO_PI
         self._counts_per_rad_l = params.counts_per_rev_l / TWO_PI
+        self._dir_l = params.encoder_direction_l
+        self._offset_l = params.encoder_offset_l_counts
         self._modal = {}
         self.scenario = scenario
         self.reset()
@@ -542,8 +544,8 @@ class Actuator:
         return floor(self.theta_m_rad * self._counts_per_rad_m)
 
     def load_counts(self):
-        """Load-encoder reading, counts (quantised, floor)."""
-        return floor(self.theta_l_rad * self._counts_per_rad_l)
+        """Load-encoder reading, counts (quantised, floor; mounted as the params say)."""
+        return self._dir_l * floor(self.theta_l_rad * self._counts_per_rad_l) + self._offset_l
 
     def sensor_torque_nm(self):
         """Reference torque-sensor reading of τs, N·m, with noise and resolution."""

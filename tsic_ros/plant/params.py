@@ -38,6 +38,10 @@ class PlantParams:
     tau_dis_m_nm: float = 0.0
     counts_per_rev_m: int = 65536
     counts_per_rev_l: int = 1048576
+    # How the load encoder is mounted: its sense and the count it reads at θl = 0 (a rig
+    # that tsic-calibrate has to find out; the motor encoder is the reference).
+    encoder_direction_l: int = 1
+    encoder_offset_l_counts: int = 0
     sensor_noise_nm: float = 0.003
     sensor_resolution_nm: float = 0.001
     substeps: int = 10
@@ -55,6 +59,9 @@ class PlantParams:
         for name in ('counts_per_rev_m', 'counts_per_rev_l'):
             if getattr(self, name) < 16:
                 raise ConfigError(f'{name} must be >= 16, got {getattr(self, name)}')
+        if self.encoder_direction_l not in (1, -1):
+            raise ConfigError(f'encoder_direction_l must be +1 or -1, '
+                              f'got {self.encoder_direction_l}')
         if self.substeps < 10:
             raise ConfigError(f'substeps must be >= 10 (SPEC §4: at most Ts/10), '
                               f'got {self.substeps}')

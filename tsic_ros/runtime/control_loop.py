@@ -278,11 +278,11 @@ class ControlLoop:
         theta_l = self.encoder_l.to_rad(result.load_counts)
         if self._command is None:
             self.controller.reset(theta_m, theta_l)
-            self._command = CommandSource(theta_l)
+            self._command = CommandSource(self.controller.rest_command_rad(theta_m, theta_l))
         p_cmd, v_cmd, a_cmd = self._command.sample(t_s)
         tau = self.controller.step(theta_m, theta_l, p_cmd, v_cmd, a_cmd)
         if self.controller.fault:
-            self._enter_fault('controller produced a non-finite torque')
+            self._enter_fault(self.controller.fault_reason)
             link.send_torque(0.0, enable=False)
             return
         self._tau = tau

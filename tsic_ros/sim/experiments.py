@@ -18,6 +18,7 @@ import numpy as np
 
 from tsic_ros.sim.simulate import simulate
 from tsic_ros.control.feedback import FEEDBACKS
+from tsic_ros.control.friction import fit_friction
 from tsic_ros.control.params import ControllerParams
 from tsic_ros.control.trajectory import Trajectory, point_to_point
 from tsic_ros.exceptions import ConfigError
@@ -288,9 +289,8 @@ def friction(setup):
         hold = run['t_s'] >= ex.friction_ramp_s + 0.2 * ex.friction_hold_s
         points.append([w_m, float(np.mean(run['tau_dis_nm'][hold]))])
     pts = np.array(points)
-    # τ = Dv·ω + τfc·sgn(ω): linear least squares in (Dv, τfc).
-    design = np.column_stack([pts[:, 0], np.sign(pts[:, 0])])
-    (dv, tau_fc), *_ = np.linalg.lstsq(design, pts[:, 1], rcond=None)
+    fit = fit_friction(pts[:, 0], pts[:, 1])
+    dv, tau_fc = fit.dv_nms_rad, fit.tau_fc_nm
     # What the DOB sees at constant speed is the friction of the whole drive train at the
     # motor: the motor's own plus the load side's, reflected through the gear.
     true = {'Dv': plant.dv_m_nms_rad + plant.dv_l_nms_rad / n ** 2,
