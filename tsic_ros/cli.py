@@ -18,6 +18,7 @@ _ENTRIES = {
     'bench': 'tsic_ros.tools.bench',
     'move': 'tsic_ros.nodes.move_cli',
     'rig': 'tsic_ros.tools.rig',
+    'calibrate': 'tsic_ros.tools.calibrate',
 }
 
 
@@ -76,3 +77,7 @@ def move():
 
 def rig():
     return _run('rig')
+
+
+def calibrate():
+    return _run('calibrate')

@@ -17,18 +17,18 @@ import shutil
 import signal
 import subprocess
 import sys
-import threading
 import time
 
 import pytest
 from ament_index_python.packages import get_package_prefix
+from pipe_lines import PipeLines
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 VENV_BIN = os.path.dirname(sys.executable)
 PACKAGE = 'tsic_ros'
 SOURCES = ['package.xml', 'setup.py', 'setup.cfg', 'resource', 'tsic_ros', 'config', 'hw']
 EXECUTABLES = ['controller', 'plant', 'recorder', 'analyze', 'experiment', 'demo', 'bench',
-               'move', 'rig']
+               'move', 'rig', 'calibrate']
 BUILD_TIMEOUT_S = 300
 DOMAIN_ID = 150 + os.getpid() % 80  # 150..229: apart from test_recorder's 1..101
 
@@ -181,46 +181,6 @@ def test_analyze_missing_bag(run_env, tmp_path):
     assert str(missing) in lines[0]
 
 
-class _Reader:
-    """Collect a pipe's lines in a thread; wait for one that contains a text."""
-
-    def __init__(self, stream):
-        self.lines = []
-        self._cond = threading.Condition()
-        self._thread = threading.Thread(target=self._read, args=(stream,), daemon=True)
-        self._thread.start()
-
-    def _read(self, stream):
-        for line in stream:
-            with self._cond:
-                self.lines.append(line)
-                self._cond.notify_all()
-        with self._cond:
-            self.lines.append(None)  # EOF
-            self._cond.notify_all()
-
-    def wait_for(self, text, timeout_s):
-        deadline = time.monotonic() + timeout_s
-        with self._cond:
-            while True:
-                if any(line is not None and text in line for line in self.lines):
-                    return True
-                if self.lines and self.lines[-1] is None:
-                    return False
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    return False
-                self._cond.wait(remaining)
-
-    def snapshot(self):
-        with self._cond:
-            return ''.join(line for line in self.lines if line is not None)
-
-    def text(self):
-        self._thread.join(10)
-        return self.snapshot()
-
-
 def _plant_parameter(name, timeout_s):
     """Ask the running plant node for a parameter over ROS (answers only once it spins)."""
     import rclpy
@@ -251,10 +211,10 @@ def test_plant_node_runs_and_stops_on_sigint(run_env, tmp_path, monkeypatch):
            '-p', f'can.channel:=colcon{os.getpid()}']
     proc = subprocess.Popen(cmd, cwd=tmp_path, env=run_env, stdin=subprocess.DEVNULL,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    out = _Reader(proc.stdout)
+    out = PipeLines(proc.stdout)
     try:
         started = out.wait_for('plant on CAN', 60)
-        assert started, f'plant did not log that it runs:\n{out.snapshot()}'
+        assert started, f'plant did not log that it runs:\n{out.text()}'
         assert proc.poll() is None
         # The log line comes from the node's constructor; SIGINT before rclpy.spin has
         # built its executor trips an rclpy bug (Executor.__del__ on a half-built executor
@@ -266,6 +226,6 @@ def test_plant_node_runs_and_stops_on_sigint(run_env, tmp_path, monkeypatch):
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    text = out.text()
+    text = out.until_closed()
     assert code == 0, text
     assert 'Traceback' not in text, text

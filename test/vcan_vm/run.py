@@ -39,6 +39,9 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 CACHE_DIR = os.path.join(HERE, 'cache')
 INTERFACE = 'socketcan'
 CHANNEL = 'vcan0'
+# Buses of their own for tests that run several SYNC masters at once (one per bus, as
+# CANopen has it): vcan1..vcan3 exist beside vcan0.
+CHANNELS = (CHANNEL, 'vcan1', 'vcan2', 'vcan3')
 PACKAGES = ('qemu-system-x86', 'linux-image-amd64', 'busybox-static')
 QEMU = 'qemu-system-x86_64'
 # Loaded in this order; each module's own dependencies (from modules.dep) come first.
@@ -71,10 +74,12 @@ mkdir -p /mnt/dev/shm /mnt/dev/pts
 mount -t tmpfs -o mode=1777 shm /mnt/dev/shm || fail 'cannot mount /dev/shm'
 mount -t devpts devpts /mnt/dev/pts
 ip link set lo up || fail 'cannot bring up lo'
-ip link add dev {channel} type vcan 2>/dev/null \
-    || chroot /mnt {host_ip} link add dev {channel} type vcan \
-    || fail 'cannot create {channel}'
-ip link set up {channel} || fail 'cannot bring up {channel}'
+for c in {channels}; do
+    ip link add dev "$c" type vcan 2>/dev/null \
+        || chroot /mnt {host_ip} link add dev "$c" type vcan \
+        || fail "cannot create $c"
+    ip link set up "$c" || fail "cannot bring up $c"
+done
 [ -n "$tsic_run" ] || fail 'no tsic_run= on the kernel command line'
 chroot /mnt /bin/sh "$tsic_run"
 echo "$?" > "/mnt${{tsic_run%.sh}}.rc"
@@ -121,9 +126,11 @@ def host_has_vcan():
         socket.socket(socket.PF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
     except (AttributeError, OSError):
         return False
-    for args in (('link', 'add', 'dev', CHANNEL, 'type', 'vcan'), ('link', 'set', 'up', CHANNEL)):
-        subprocess.run(['ip', *args], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                       check=False)
+    for channel in CHANNELS:
+        for args in (('link', 'add', 'dev', channel, 'type', 'vcan'),
+                     ('link', 'set', 'up', channel)):
+            subprocess.run(['ip', *args], stdout=subprocess.DEVNULL,
+                           stderr=subprocess.DEVNULL, check=False)
     return _can_bind(CHANNEL)
 
 
@@ -284,7 +291,7 @@ def image_recipe():
     """Return everything the cached image depends on, as a JSON-able dict."""
     version, vmlinuz, module_dir = find_kernel()
     busybox = find_busybox()
-    init_text = INIT_TEMPLATE.format(channel=CHANNEL, host_ip=host_ip_binary())
+    init_text = INIT_TEMPLATE.format(channels=' '.join(CHANNELS), host_ip=host_ip_binary())
     return {
         'format': IMAGE_FORMAT,
         'kernel': version,

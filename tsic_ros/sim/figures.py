@@ -24,20 +24,30 @@ def save_figure(fig, out_dir, name):
     return path
 
 
-def friction_figure(summary, out_dir):
-    """Fig. 4: DOB-measured friction per speed and the fitted model."""
+def friction_figure(summary, out_dir, name='fig04_friction.png'):
+    """Fig. 4: DOB-measured friction per speed and the fitted model.
+
+    `summary`: 'points' [[ω, τ], ...] fitted, 'identified' {'Dv', 'tau_fc'} (and 'offset'),
+    optionally 'unfitted' points shown apart (tsic-calibrate's dead-zone runs).
+    """
     plt = pyplot()
     pts = np.array(summary['points'])
     fit = summary['identified']
-    w = np.linspace(pts[:, 0].min(), pts[:, 0].max(), 400)
+    other = np.array(summary.get('unfitted') or np.empty((0, 2)))
+    every = np.vstack([pts, other]) if other.size else pts
+    w = np.linspace(every[:, 0].min(), every[:, 0].max(), 400)
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.plot(pts[:, 0], pts[:, 1] * 1e3, 'o', label='measured (DOB, mean per speed)')
-    ax.plot(w, (fit['Dv'] * w + fit['tau_fc'] * np.sign(w)) * 1e3, '-', label='fitted model')
+    if other.size:
+        ax.plot(other[:, 0], other[:, 1] * 1e3, 'x', label='below the fit (dead-zone check)')
+    model = fit['Dv'] * w + fit['tau_fc'] * np.sign(w) + fit.get('offset', 0.0)
+    ax.plot(w, model * 1e3, '-', label=f'fitted: Dv = {fit["Dv"]:.3g} N·m·s/rad, '
+                                       f'τfc = {fit["tau_fc"]:.3g} N·m')
     ax.set_xlabel('motor speed [rad/s]')
     ax.set_ylabel('friction torque [mN·m]')
     ax.grid(True)
-    ax.legend()
-    return [save_figure(fig, out_dir, 'fig04_friction.png')]
+    ax.legend(fontsize=8)
+    return [save_figure(fig, out_dir, name)]
 
 
 def table3_figures(summary, runs, out_dir):
