@@ -13,7 +13,6 @@ import re
 import signal
 import subprocess
 import sys
-import threading
 import time
 
 import pytest
@@ -22,6 +21,8 @@ from rosbags.typesys import Stores, get_typestore
 
 from tsic_ros import topics
 from tsic_ros.tools import rig as rig_tool
+
+from pipe_lines import PipeLines
 
 BIN = os.path.dirname(sys.executable)
 # 102..141: apart from the other tests' domains, and low enough that Fast DDS's ports
@@ -34,45 +35,6 @@ STOP_TIMEOUT_S = 60.0
 pytestmark = pytest.mark.filterwarnings('ignore::DeprecationWarning:lark.utils')
 
 
-class _Lines:
-    """A pipe's lines, collected in a thread; wait for a pattern with a timeout."""
-
-    def __init__(self, stream):
-        self.lines = []
-        self.closed = False
-        self._cond = threading.Condition()
-        self._thread = threading.Thread(target=self._read, args=(stream,), daemon=True)
-        self._thread.start()
-
-    def _read(self, stream):
-        for line in stream:
-            with self._cond:
-                self.lines.append(line.rstrip('\n'))
-                self._cond.notify_all()
-        with self._cond:
-            self.closed = True
-            self._cond.notify_all()
-
-    def wait_for(self, pattern, timeout_s):
-        """The first match of regex `pattern` in a line, or None (timeout or EOF)."""
-        regex = re.compile(pattern)
-        deadline = time.monotonic() + timeout_s
-        with self._cond:
-            while True:
-                for line in self.lines:
-                    match = regex.search(line)
-                    if match:
-                        return match
-                remaining = deadline - time.monotonic()
-                if self.closed or remaining <= 0:
-                    return None
-                self._cond.wait(remaining)
-
-    def text(self):
-        with self._cond:
-            return '\n'.join(self.lines)
-
-
 class _Rig:
     """`tsic-rig --free-run` as a subprocess, its output read as it comes."""
 
@@ -83,7 +45,7 @@ class _Rig:
              '--log-level', 'warn'],
             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
             text=True, env=self.env)
-        self.out = _Lines(self.proc.stdout)
+        self.out = PipeLines(self.proc.stdout)
         self.pids = {}
         self.peaks = []  # |τ̂ext| peaks tsic-move reported, N·m
 
@@ -102,7 +64,7 @@ class _Rig:
             code = self.proc.wait(timeout_s)
         except subprocess.TimeoutExpired:
             code = None
-        self.out._thread.join(10)
+        self.out.until_closed(10)
         return code
 
     def kill(self):
@@ -242,12 +204,29 @@ def test_a_child_that_dies_stops_the_rig_naming_it(tmp_path):
     (['--duration', '0'], '--duration'),
     (['--domain-id', '300'], '--domain-id'),
     (['--config', '/no/such/file.yaml'], '--config'),
+    (['--hardware'], '--hardware'),                   # a real drive is on socketcan
+    (['--hardware', '--interface', 'socketcan', '--channel', 'can0', '--free-run'],
+     '--free-run'),
 ])
 def test_rig_bad_input_names_the_argument(capsys, argv, names):
     assert rig_tool.main(argv) == 2
     out, err = capsys.readouterr()
     assert out == ''
     assert err.count('\n') == 1 and names in err, err
+
+
+def test_hardware_starts_no_virtual_plant(tmp_path):
+    """With --hardware the rig starts recorder and controller only. This host has no
+    kernel CAN, so the controller cannot configure on can0: the rig says so and stops."""
+    proc = subprocess.run(
+        [os.path.join(BIN, 'tsic-rig'), '--hardware', '--interface', 'socketcan', '--channel',
+         'can0', '--out', str(tmp_path), '--domain-id', str(DOMAIN + 3)],
+        capture_output=True, text=True, timeout=START_TIMEOUT_S)
+    text = proc.stdout + proc.stderr
+    assert proc.returncode == 1, text
+    assert 'started recorder' in text and 'started controller' in text
+    assert 'started plant' not in text
+    assert 'the controller did not configure' in text, text
 
 
 def test_rig_bus_defaults_stay_on_the_host():

@@ -198,7 +198,6 @@ class _Mover:
     def __init__(self, context, args):
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import WrenchStamped
-        from rclpy.callback_groups import CallbackGroup
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import JointState
@@ -206,20 +205,7 @@ class _Mover:
 
         import rclpy
         from tsic_ros.bag.cdr import JointStateDecoder, WrenchStampedDecoder
-
-        class Untouched(CallbackGroup):
-            """The 1 kHz subscriptions, which the executor leaves alone: drain() takes
-            their messages in bulk (the executor delivers each through a wait-set rebuild:
-            a third of a core at 2 kHz here, SPEC §9)."""
-
-            def can_execute(self, entity):
-                return False
-
-            def beginning_execution(self, entity):
-                return False
-
-            def ending_execution(self, entity):
-                pass
+        from tsic_ros.nodes.taken_group import TakenDirectly
 
         self.args = args
         self._spin_s = min(SPIN_S, 0.5 / args.rate) if args.setpoint else SPIN_S
@@ -234,7 +220,7 @@ class _Mover:
             self.pub = self.node.create_publisher(JointTrajectory, self.topic, 10)
         # Reliable and deep, as the controller publishes: no τ̂ext sample is lost to us.
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-        group = Untouched()
+        group = TakenDirectly()
         self._joint_sub = self.node.create_subscription(
             JointState, topics.JOINT_STATES, _never_called, qos, callback_group=group,
             raw=True)

@@ -29,7 +29,6 @@ import time
 import rclpy
 from rcl_interfaces.msg import (
     FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType)
-from rclpy.callback_groups import CallbackGroup
 from rclpy.executors import ExternalShutdownException
 from rclpy.guard_condition import GuardCondition
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
@@ -42,6 +41,7 @@ from tsic_ros.bag.writer import (
 from tsic_ros.console import run_cli
 from tsic_ros.exceptions import ConfigError, TsicError
 from tsic_ros.nodes import ros_params
+from tsic_ros.nodes.taken_group import TakenDirectly
 
 NODE_NAME = 'recorder'
 DEFAULT_TOPICS = list(topics.RECORDED)
@@ -62,19 +62,6 @@ MIN_SPLIT_SIZE = 64 * 1024
 _MAX_INT = 2 ** 62
 _STAMP_LE = struct.Struct('<iI')
 _STAMP_BE = struct.Struct('>iI')
-
-
-class _TakenDirectly(CallbackGroup):
-    """A callback group the executor never waits on: the recording thread takes instead."""
-
-    def can_execute(self, entity):
-        return False
-
-    def beginning_execution(self, entity):
-        return False
-
-    def ending_execution(self, entity):
-        pass
 
 
 def _descriptor(description, kind, *, integer=None, floating=None):
@@ -122,7 +109,7 @@ class RecorderNode(Node):
             max_bag_duration_s=cfg['max_bag_duration_s'],
             custom_data={'recorder': 'tsic_ros'})
         self.bag_path = self._writer.path
-        self._group = _TakenDirectly()
+        self._group = TakenDirectly()
         self._lock = threading.Lock()  # guards _recordings between the two threads
         self._recordings = []
         self._pending = []  # topics waiting for a publisher to tell their type
@@ -405,7 +392,7 @@ class RecorderNode(Node):
 
 
 def _never_called(_msg):
-    """Callback of the raw subscriptions; the executor never runs it (see _TakenDirectly)."""
+    """Callback of the raw subscriptions; the executor never runs it (see TakenDirectly)."""
 
 
 def main(args=None):

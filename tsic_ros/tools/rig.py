@@ -59,7 +59,7 @@ import time
 
 from tsic_ros import topics
 from tsic_ros.config import package_share_dir
-from tsic_ros.console import ArgumentParser, run_cli
+from tsic_ros.console import ArgumentParser, die_with_parent, run_cli
 from tsic_ros.exceptions import ConfigError
 
 PROG = 'tsic-rig'
@@ -128,6 +128,9 @@ def parser():
                    help="ROS_DOMAIN_ID of the three (default: the environment's)")
     p.add_argument('--duration', type=_positive, metavar='S',
                    help='stop after S s (default: run until Ctrl-C)')
+    p.add_argument('--hardware', action='store_true',
+                   help='the drive on the bus is real: start recorder and controller only '
+                        '(socketcan)')
     p.add_argument('--free-run', action='store_true',
                    help='lockstep (loop.mode free_run, use_sim_time) instead of the timer')
     p.add_argument('--rate', type=_positive, metavar='HZ',
@@ -156,6 +159,10 @@ def parse_args(argv=None):
             p.error('argument --channel: needed with socketcan (vcan0, can0)')
         if args.port is not None:
             p.error('argument --port: only for udp_multicast')
+    if args.hardware and args.interface != 'socketcan':
+        p.error('argument --hardware: a real drive is on socketcan (can0)')
+    if args.hardware and args.free_run:
+        p.error('argument --free-run: lockstep needs the virtual plant, not --hardware')
     return args
 
 
@@ -261,9 +268,11 @@ class Child:
         self.name = name
         self._lock = out_lock
         # A session of its own: a terminal's Ctrl-C (sent to the foreground process group)
-        # reaches it only as the SIGINT this command forwards, not twice.
+        # reaches it only as the SIGINT this command forwards, not twice. And it dies with
+        # this command, even of a SIGKILL (started from the main thread: see the helper).
         self.proc = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                     stderr=subprocess.STDOUT, env=env, start_new_session=True)
+                                     stderr=subprocess.STDOUT, env=env, start_new_session=True,
+                                     preexec_fn=die_with_parent())
         self.pid = self.proc.pid
         self._reader = threading.Thread(target=self._read, name=f'rig-{name}', daemon=True)
         self._reader.start()
@@ -532,6 +541,8 @@ def run(args):
     try:
         rig.open_probe()
         for name in NODES:
+            if name == 'plant' and args.hardware:
+                continue
             if rig.stop_reason is not None:
                 break
             child = rig.start(name, commands[name])
