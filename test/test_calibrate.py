@@ -30,6 +30,9 @@ PLANTS = {
     'backlash_x2': {'backlash_arcmin': 40.0, 'encoder_offset_l_counts': -777},
     'jl_half': {'jl_kgm2': 0.00515},
 }
+# Against gravity (the link's 0.5 kg at 0.1 m): Jl and the weight's moment together, the
+# friction from the pairs of runs; the backlash is not measurable there.
+GRAVITY = ['--set', 'scenario.gravity=true', '--set', 'calibrate.gravity=true']
 FAILING = {
     'reversed_load_encoder': ['--set', 'plant.encoder_direction_l=-1'],
     'wrong_counts_per_rev': ['--set', 'encoder.counts_per_rev_l=524288'],
@@ -57,6 +60,7 @@ def runs(tmp_path_factory):
         jobs[name] = (_command(folder / f'{name}.yaml', sets, plot), folder / f'{name}.yaml')
     for name, extra in FAILING.items():
         jobs[name] = (_command(folder / f'{name}.yaml', extra), folder / f'{name}.yaml')
+    jobs['gravity'] = (_command(folder / 'gravity.yaml', GRAVITY), folder / 'gravity.yaml')
     procs = {name: subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                     text=True)
              for name, (cmd, _) in jobs.items()}
@@ -84,6 +88,19 @@ def test_identified_values_are_within_10_percent_of_the_plant(runs, name):
         truth['encoder_offset_counts'] * 2 * np.pi / PlantParams().counts_per_rev_l,
         abs=2 * 2 * np.pi / PlantParams().counts_per_rev_l)
     assert os.path.isfile(path) and report['parameter_file'] == str(path)
+
+
+def test_against_gravity_the_weight_is_fitted_with_jl_and_written_as_the_model(runs):
+    code, report, err, path = runs['gravity']
+    assert code == 0, err
+    truth = report['truth']
+    for key in ('dv_nms_rad', 'tau_fc_nm', 'jl_kgm2', 'gravity_moment_nm'):
+        value = report[key]['value']
+        assert abs(value - truth[key]) <= TOLERANCE * truth[key], (key, value, truth[key])
+    assert report['backlash_rad'] is None and 'gravity' in report['backlash_note']
+    control = load_file(CONTROLLER_YAML, path).sections['control']
+    assert control['gravity_model'] is True
+    assert control['link_mass_kg'] == pytest.approx(0.5, rel=TOLERANCE)
 
 
 def test_a_reversed_load_encoder_is_reported_by_name_and_nothing_is_written(runs):

@@ -66,10 +66,18 @@ def test_inertia_fit_recovers_the_load_from_a_two_inertia_model():
         return 2e-5 * w + 1.3e-3 * math.copysign(1.0, w)
     tau_m = (jm * n * alpha_l + jl * alpha_l / n
              + np.array([friction(w) for w in omega_m]))
-    x, y = ident.inertia_regression(tau_m, n * theta_l, theta_l, n, jm, friction, 30.0, TS)
+    x, y, c = ident.inertia_regression(tau_m, n * theta_l, theta_l, n, jm, friction, 30.0, TS)
     fit = ident.fit_inertia(x, y)
     assert fit.jl_kgm2 == pytest.approx(jl, rel=0.02)
-    assert fit.r2 > 0.99 and fit.samples == x.size
+    assert fit.r2 > 0.99 and fit.samples == x.size and fit.moment_nm == 0.0
+    # The same link under gravity (m·g·r = 0.49 N·m at θh = 0.3 rad): both come out.
+    mgr, horizontal = 0.49, 0.3
+    tau_g = tau_m + mgr * np.cos(theta_l - horizontal) / n
+    x, y, c = ident.inertia_regression(tau_g, n * theta_l, theta_l, n, jm, friction, 30.0, TS,
+                                       horizontal)
+    fit = ident.fit_inertia(x, y, c)
+    assert fit.jl_kgm2 == pytest.approx(jl, rel=0.02)
+    assert fit.moment_nm == pytest.approx(mgr, rel=0.02) and fit.moment_spread_nm >= 0.0
     with pytest.raises(ValueError):
         ident.fit_inertia(np.zeros(100), np.zeros(100))
 

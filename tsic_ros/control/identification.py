@@ -110,7 +110,7 @@ def filtered_derivatives(x, g_rad_s, ts_s):
 
 
 class InertiaFit(NamedTuple):
-    """Jl from the torque the gear passes and the load's acceleration."""
+    """Jl (and the link's weight, when fitted) from the gear torque and the load's motion."""
 
     jl_kgm2: float
     spread_kgm2: float
@@ -118,34 +118,44 @@ class InertiaFit(NamedTuple):
     r2: float
     """Share of the gear torque's variance the fit explains."""
     samples: int
+    moment_nm: float = 0.0
+    """m·g·r of the link's weight (its torque at the horizontal), N·m; 0 when not fitted."""
+    moment_spread_nm: float = 0.0
 
 
 def inertia_regression(tau_m_nm, theta_m_rad, theta_l_rad, n, jm_kgm2, friction, g_rad_s,
-                       ts_s):
-    """(θ̈l, n·(τm − Jm·θ̈m − τf(θ̇m))) of a free excitation, whose ratio is Jl.
+                       ts_s, horizontal_rad=0.0):
+    """(θ̈l, n·(τm − Jm·θ̈m − τf(θ̇m)), cos(θl − θh)) of an excitation: Jl is the ratio of
+    the first two for a free link; under gravity the third carries the weight.
 
-    Motor: Jm·θ̈m = τm − τs/n − τf,m; load (free, no gravity): Jl·θ̈l = τs − τf,l. With the
+    Motor: Jm·θ̈m = τm − τs/n − τf,m; load: Jl·θ̈l = τs − τf,l − m·g·r·cos(θl − θh). With the
     drive train's friction identified at the motor as τf = τf,m + τf,l/n (the friction
-    step), eliminating τs gives `n·(τm − Jm·θ̈m − τf) = Jl·θ̈l`. Both equations hold in the
-    gap as well (τs = 0 there), so no sample needs leaving out: only the friction's sign
-    must not change, which a speed that never reverses ensures. Every signal goes through
-    the same g²/(s+g)² (see :func:`filtered_derivatives`); a g a few times the
-    excitation's keeps the impacts at the flanks (the gear's resonance) out. The filters'
-    first 4/g s are left out.
+    step), eliminating τs gives `n·(τm − Jm·θ̈m − τf) = Jl·θ̈l + m·g·r·cos(θl − θh)`. Both
+    equations hold in the gap as well (τs = 0 there), so no sample needs leaving out:
+    only the friction's sign must not change, which a speed that never reverses ensures.
+    Every signal goes through the same g²/(s+g)² (see :func:`filtered_derivatives`); a g a
+    few times the excitation's keeps the impacts at the flanks (the gear's resonance)
+    out. The filters' first 4/g s are left out.
 
     :param friction: callable ω_m → τf in N·m (the fitted model)
-    :returns: (θ̈l in rad/s², the gear torque to the load in N·m), numpy arrays
+    :param horizontal_rad: θh, the load angle at which the link is horizontal
+    :returns: numpy arrays: θ̈l in rad/s², the gear torque to the load in N·m, the cosine
     """
     tau_f, _, _ = filtered_derivatives(tau_m_nm, g_rad_s, ts_s)
     _, omega_m, alpha_m = filtered_derivatives(theta_m_rad, g_rad_s, ts_s)
     _, _, alpha_l = filtered_derivatives(theta_l_rad, g_rad_s, ts_s)
+    cos_l, _, _ = filtered_derivatives(np.cos(np.asarray(theta_l_rad) - horizontal_rad),
+                                       g_rad_s, ts_s)
     friction_nm = np.array([friction(w) for w in omega_m])
     start = int(round(4.0 / (g_rad_s * ts_s)))
-    return alpha_l[start:], (n * (tau_f - jm_kgm2 * alpha_m - friction_nm))[start:]
+    tau_gear = n * (tau_f - jm_kgm2 * alpha_m - friction_nm)
+    return alpha_l[start:], tau_gear[start:], cos_l[start:]
 
 
-def fit_inertia(alpha_l_rad_s2, tau_gear_nm, windows=8):
-    """Jl by least squares through the origin; the spread over `windows` pieces.
+def fit_inertia(alpha_l_rad_s2, tau_gear_nm, cos_l=None, windows=8):
+    """Jl by least squares (through the origin); with `cos_l`, the weight's m·g·r too.
+
+    The spreads are the standard deviations of the same fit over `windows` pieces.
 
     :raises ValueError: with too few samples or no acceleration
     """
@@ -153,10 +163,16 @@ def fit_inertia(alpha_l_rad_s2, tau_gear_nm, windows=8):
     y = np.asarray(tau_gear_nm, dtype=float)
     if x.size < 10 or not np.any(x):
         raise ValueError('too few samples with acceleration to fit Jl')
-    jl = float(x @ y / (x @ x))
-    residual = y - jl * x
+    design = x[:, None] if cos_l is None else np.column_stack([x, cos_l])
+
+    def solve(a, b):
+        return np.linalg.lstsq(a, b, rcond=None)[0]
+
+    coef = solve(design, y)
+    residual = y - design @ coef
     r2 = 1.0 - float(residual @ residual) / float(((y - y.mean()) ** 2).sum() or 1.0)
-    parts = [float(a @ b / (a @ a)) for a, b in zip(np.array_split(x, windows),
-                                                    np.array_split(y, windows)) if a @ a > 0]
-    spread = float(np.std(parts, ddof=1)) if len(parts) > 1 else 0.0
-    return InertiaFit(jl, spread, r2, int(x.size))
+    parts = np.array([solve(a, b) for a, b in zip(np.array_split(design, windows),
+                                                  np.array_split(y, windows))])
+    spread = np.std(parts, axis=0, ddof=1) if len(parts) > 1 else np.zeros(coef.size)
+    moment = (float(coef[1]), float(spread[1])) if cos_l is not None else (0.0, 0.0)
+    return InertiaFit(float(coef[0]), float(spread[0]), r2, int(x.size), *moment)

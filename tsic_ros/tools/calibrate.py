@@ -32,26 +32,35 @@ EXIT_FAILED = 1
 
 # -- the results -------------------------------------------------------------------------
 
-def parameter_file_text(report, where):
-    """`calibration.yaml`: the identified controller parameters, for any node name."""
+def parameter_file_text(report, where, control):
+    """`calibration.yaml`: the identified controller parameters, for any node name.
+
+    Under gravity the weight's moment m·g·r is written as `control.link_mass_kg` for the
+    configured `control.link_com_m` (only their product is seen), with the model on.
+    """
     import yaml
 
-    b = report.backlash
-    f = report.friction
-    body = {'/**': {'ros__parameters': {'control': {
-        'dv_nms_rad': float(f'{f.dv_nms_rad:.4g}'),
-        'tau_fc_nm': float(f'{f.tau_fc_nm:.4g}'),
-        'jl_kgm2': float(f'{report.inertia.jl_kgm2:.4g}')}}}}
+    from tsic_ros.constants import GRAVITY_M_S2
+
+    f, inertia, b = report.friction, report.inertia, report.backlash
+    values = {'dv_nms_rad': f.dv_nms_rad, 'tau_fc_nm': f.tau_fc_nm,
+              'jl_kgm2': inertia.jl_kgm2}
+    if report.gravity:
+        values['gravity_model'] = True
+        values['link_mass_kg'] = inertia.moment_nm / (GRAVITY_M_S2 * control.link_com_m)
+    values = {k: v if isinstance(v, bool) else float(f'{v:.4g}') for k, v in values.items()}
+    body = {'/**': {'ros__parameters': {'control': values}}}
     stamp = datetime.datetime.now().astimezone().isoformat(timespec='seconds')
+    measured = (f'backlash {b.backlash_rad:.6g} rad (± {b.spread_rad:.2g}), load encoder '
+                f'offset {report.encoder_offset_counts} counts from θm/n at the middle of '
+                'the gap,' if b is not None else f'backlash {report.backlash_note},')
     header = [
         f'# Written by {PROG} at {stamp} over {where}.',
         '# Give it after the controller\'s own file:',
         '#   tsic-controller --ros-args --params-file config/controller.yaml '
         '--params-file calibration.yaml',
-        f'# Measured, not parameters of the controller: backlash {b.backlash_rad:.6g} rad '
-        f'(± {b.spread_rad:.2g}),',
-        f'# load encoder offset {report.encoder_offset_counts} counts from θm/n at the '
-        'middle of the gap,',
+        '# Measured, not parameters of the controller:',
+        f'# {measured}',
         f'# lowest smooth speed {report.omega_dz_suggested_rad_s} rad/s at the motor '
         '(a suggestion for control.omega_dz_rad_s).']
     return '\n'.join(header) + '\n' + yaml.safe_dump(body, sort_keys=False)
@@ -65,9 +74,12 @@ def format_report(report):
              + (f' (slope {d["encoder_slope"]:.4f})' if 'encoder_slope' in d else '')]
     lines += [f'  {problem}' for problem in d.get('encoder_problems', [])]
     rows = [('backlash_rad', 'backlash b', 'rad'), ('dv_nms_rad', 'Dv', 'N·m·s/rad'),
-            ('tau_fc_nm', 'tau_fc', 'N·m'), ('jl_kgm2', 'Jl', 'kg·m²')]
+            ('tau_fc_nm', 'tau_fc', 'N·m'), ('jl_kgm2', 'Jl', 'kg·m²'),
+            ('gravity_moment_nm', 'm·g·r', 'N·m')]
+    if d.get('backlash_note'):
+        lines.append(f'backlash b  {d["backlash_note"]}')
     for key, label, unit in rows:
-        if key not in d:
+        if d.get(key) is None:
             continue
         value, spread = d[key]['value'], d[key].get('spread')
         text = f'{label:<11} {value:.5g} ± {spread:.2g} {unit}'
@@ -254,11 +266,11 @@ def _main(argv):
         if rig is not None:
             rig.close()
     if args.virtual:
-        report.truth = truth_of(joint.plant)
+        report.truth = truth_of(joint.plant, joint.scenario)
     where = f'{joint.can.interface} {joint.can.channel} (node {joint.can.node_id})'
     if report.complete:
         with open(args.out, 'w', encoding='utf-8') as handle:
-            handle.write(parameter_file_text(report, where))
+            handle.write(parameter_file_text(report, where, joint.control))
     if args.plot:
         write_figures(report, args.plot, joint.control.n)
     if args.json:

@@ -27,6 +27,7 @@ import numpy as np
 from tsic_ros.control import identification as ident
 from tsic_ros.control.friction import FrictionModel, fit_friction
 from tsic_ros.control.motor_servo import MotorServo, ServoParams
+from tsic_ros.constants import GRAVITY_M_S2
 from tsic_ros.control.trajectory import Trajectory
 from tsic_ros.exceptions import ConfigError, TsicError
 from tsic_ros.runtime.control_loop import ControlLoop, Follow
@@ -60,6 +61,9 @@ class CalibrationPlan:
     inertia_frequency_hz: float = ranged(2.0, 0.1, 100.0, 'inertia: excitation, Hz')
     inertia_periods: int = ranged(4, 1, 1000, 'inertia: periods each way')
     inertia_filter_rad_s: float = ranged(30.0, 1.0, 10000.0, 'inertia fit: filter, rad/s')
+    gravity: bool = False
+    """The link hangs in a vertical plane: fit its weight (m·g·r, at control.horizontal_rad)
+    with Jl; the backlash is then not measured."""
     settle_s: float = ranged(0.1, 0.0, 60.0, 'rest between moves, s')
     travel_rad: float = ranged(3.5, 0.0, 1000.0, 'stop beyond this travel from the start, rad')
     max_error_rad: float = ranged(0.02, 0.0, 100.0, 'stop when θm/n lags the command by this')
@@ -97,12 +101,14 @@ class Report:
 
     encoder: ident.EncoderCheck = None
     backlash: ident.BacklashResult = None
+    backlash_note: str = ''
     encoder_offset_counts: int = None
     friction: object = None
     friction_points: list = dataclasses.field(default_factory=list)
     omega_dz_suggested_rad_s: float = None
     inertia: ident.InertiaFit = None
     load_rad_per_count: float = None
+    gravity: bool = False
     cycles: int = 0
     stopped: str = ''
     truth: dict = None
@@ -125,6 +131,9 @@ class Report:
             out['backlash_rad'] = _value(b.backlash_rad, b.spread_rad)
             out['encoder_offset_rad'] = _value(-b.centre_rad, self.load_rad_per_count)
             out['encoder_offset_counts'] = self.encoder_offset_counts
+        elif self.backlash_note:
+            out['backlash_rad'] = None
+            out['backlash_note'] = self.backlash_note
         if self.friction is not None:
             f = self.friction
             out['dv_nms_rad'] = _value(f.dv_nms_rad, f.dv_spread_nms_rad)
@@ -135,6 +144,9 @@ class Report:
         if self.inertia is not None:
             out['jl_kgm2'] = _value(self.inertia.jl_kgm2, self.inertia.spread_kgm2)
             out['jl_fit_r2'] = self.inertia.r2
+            if self.gravity:
+                out['gravity_moment_nm'] = _value(self.inertia.moment_nm,
+                                                  self.inertia.moment_spread_nm)
         out['cycles'] = self.cycles
         if self.stopped:
             out['stopped'] = self.stopped
@@ -328,15 +340,22 @@ def _step_friction(session, report, n, plan):
                                             plan.friction_hold_s),
                 (share, share + 1.0 / (2 * len(speeds))))
             start = t0 + plan.friction_ramp_s
-            w = session.recording.window(start + 0.2 * plan.friction_hold_s,
-                                         start + plan.friction_hold_s)
+            # The same middle of the hold both ways: the same travel, so a weight's
+            # torque averages alike in both directions and goes to the fit's offset.
+            w = session.recording.window(start + 0.1 * plan.friction_hold_s,
+                                         start + 0.9 * plan.friction_hold_s)
             points.append({'omega_m_rad_s': float(np.mean(w['omega_m_rad_s'])),
                            'tau_nm': float(np.mean(w['tau_dis_nm'])),
                            'ripple': ident.speed_ripple(w['omega_m_rad_s']),
                            'fit': w_m in fit})
-    used = [p for p in points if p['fit']]
-    report.friction = fit_friction([p['omega_m_rad_s'] for p in used],
-                                   [p['tau_nm'] for p in used])
+    # Fitted on the half-differences of each pair of runs (+ω then −ω over the same
+    # travel): what does not change with the direction (a weight, which differs from
+    # speed to speed as the travel does) drops out of each pair.
+    pairs = [(fwd, back) for fwd, back in zip(points[::2], points[1::2]) if fwd['fit']]
+    w = [0.5 * (f['omega_m_rad_s'] - b['omega_m_rad_s']) for f, b in pairs]
+    d = [0.5 * (f['tau_nm'] - b['tau_nm']) for f, b in pairs]
+    report.friction = fit_friction(w + [-x for x in w], d + [-x for x in d])._replace(
+        offset_nm=float(np.mean([0.5 * (f['tau_nm'] + b['tau_nm']) for f, b in pairs])))
     report.friction_points = points
     # The dead zone: the lowest speed from which every faster run (both ways) was smooth.
     smooth = None
@@ -349,8 +368,9 @@ def _step_friction(session, report, n, plan):
     report.omega_dz_suggested_rad_s = smooth
 
 
-def _step_inertia(session, report, n, jm_kgm2, ts_s, plan):
+def _step_inertia(session, report, control, plan):
     ramp = 0.3
+    n = control.n
     friction = FrictionModel(report.friction.dv_nms_rad, report.friction.tau_fc_nm, 0.0)
     runs = []
     for i, sign in enumerate((1.0, -1.0)):
@@ -358,13 +378,15 @@ def _step_inertia(session, report, n, jm_kgm2, ts_s, plan):
                               (0.5 * i, 0.5 * (i + 1)))
         runs.append(session.recording.window(t0 + ramp, t1 - ramp))
     # Each run filtered on its own (no jump between them), then both fitted together.
-    pairs = [ident.inertia_regression(w['tau_m_nm'], w['theta_m_rad'], w['theta_l_rad'], n,
-                                      jm_kgm2, friction.torque, plan.inertia_filter_rad_s,
-                                      ts_s) for w in runs]
-    x = np.concatenate([p[0] for p in pairs])
-    y = np.concatenate([p[1] for p in pairs])
-    report.inertia = ident.fit_inertia(x, y)
-    report.inertia_series = {'alpha_l_rad_s2': x, 'tau_gear_nm': y}
+    parts = [ident.inertia_regression(w['tau_m_nm'], w['theta_m_rad'], w['theta_l_rad'], n,
+                                      control.jm_kgm2, friction.torque,
+                                      plan.inertia_filter_rad_s, control.ts_s,
+                                      control.horizontal_rad) for w in runs]
+    x, y, c = (np.concatenate([p[i] for p in parts]) for i in range(3))
+    report.inertia = ident.fit_inertia(x, y, c if plan.gravity else None)
+    # The weight's part taken out, the rest is Jl·θ̈l: what the figure shows.
+    report.inertia_series = {'alpha_l_rad_s2': x,
+                             'tau_gear_nm': y - report.inertia.moment_nm * c}
 
 
 def calibrate(link, joint, plan=None, progress=None):
@@ -383,14 +405,20 @@ def calibrate(link, joint, plan=None, progress=None):
     servo = ServoParams.from_controller(control, travel_rad=plan.travel_rad,
                                         max_error_rad=plan.max_error_rad)
     session = _Session(link, encoders, loop, servo, plan, progress)
-    report = Report(load_rad_per_count=encoders[1].resolution_rad)
+    report = Report(load_rad_per_count=encoders[1].resolution_rad, gravity=plan.gravity)
     n = control.n
     try:
         session.start()
         _step_encoders(session, report, n, plan)
-        _step_backlash(session, report, n, plan)
+        if plan.gravity:
+            # Held on one flank by the weight, the gear never crosses its gap in a slow
+            # move: neither b nor the middle of the gap can be seen.
+            report.backlash_note = ('not measured under gravity: the weight holds the gear '
+                                    'on one flank (measure it with the axis vertical)')
+        else:
+            _step_backlash(session, report, n, plan)
         _step_friction(session, report, n, plan)
-        _step_inertia(session, report, n, control.jm_kgm2, control.ts_s, plan)
+        _step_inertia(session, report, control, plan)
     except CalibrationFailed as exc:
         report.stopped = str(exc)
     except ValueError as exc:  # an identification without enough data
@@ -401,15 +429,18 @@ def calibrate(link, joint, plan=None, progress=None):
     return report
 
 
-def truth_of(plant):
+def truth_of(plant, scenario):
     """The virtual plant's true values, as the calibration should find them.
 
     What the DOB sees at constant speed is the friction of the whole drive train at the
     motor: the motor's own plus the load side's, reflected through the gear.
     """
-    return {'backlash_rad': plant.backlash_rad,
-            'dv_nms_rad': plant.dv_m_nms_rad + plant.dv_l_nms_rad / plant.n ** 2,
-            'tau_fc_nm': plant.tau_c_m_nm + plant.tau_c_l_nm / plant.n,
-            'jl_kgm2': plant.jl_kgm2,
-            'encoder_offset_counts': plant.encoder_offset_l_counts,
-            'encoder_direction_l': plant.encoder_direction_l}
+    truth = {'backlash_rad': plant.backlash_rad,
+             'dv_nms_rad': plant.dv_m_nms_rad + plant.dv_l_nms_rad / plant.n ** 2,
+             'tau_fc_nm': plant.tau_c_m_nm + plant.tau_c_l_nm / plant.n,
+             'jl_kgm2': plant.jl_kgm2,
+             'encoder_offset_counts': plant.encoder_offset_l_counts,
+             'encoder_direction_l': plant.encoder_direction_l}
+    if scenario.gravity:
+        truth['gravity_moment_nm'] = scenario.link_mass_kg * GRAVITY_M_S2 * scenario.link_com_m
+    return truth
