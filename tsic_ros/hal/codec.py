@@ -16,7 +16,6 @@ silently); integer signals take integers only; torques are rounded to the neares
 ignored on reception. Decoders raise FrameError when the length (DLC) is wrong.
 """
 
-import math
 import numbers
 import operator
 import struct
@@ -271,7 +270,9 @@ def _signal_problem(value: object, minimum: float, maximum: float, integer: bool
             return 'is not an integer'
     elif not isinstance(value, numbers.Real):
         return 'is not a number'
-    if not integer and math.isnan(value):
+    # value != value is NaN without converting to float (math.isnan overflows on an int
+    # beyond a float's range, which must be refused by name like any other).
+    if not integer and value != value:
         return 'is NaN'
     if not minimum <= value <= maximum:
         return f'is outside [{minimum}, {maximum}]'
