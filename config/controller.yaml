@@ -34,6 +34,14 @@ controller:
       torque_sensor_every: 1      # /tsic/torque_sensor: the recorder's reference, keep 1
       external_torque_every: 1    # /tsic/external_torque, the MEDOB estimate
       controller_state_every: 1   # /tsic/controller_state, the internals
+    # Collision reflex (control/collision.py): |τ̂| (τ̂ext, + τ̂bl with the ATE on) above
+    # torque_nm for `cycles` periods in a row → reaction: none | comply (the command becomes
+    # the present position, Kf held at Jc_min until a new command) | stop (the command
+    # becomes the present position) | fault (torque zero, drive disabled). Live.
+    collision:
+      reaction: none
+      torque_nm: 2.0
+      cycles: 3
     control:
       n: 75.8
       jm_kgm2: 3.33e-6

@@ -67,8 +67,8 @@ def test_the_nodes_files_load():
     folder = os.path.join(package_share_dir(), 'config')
     cfg = load_file(os.path.join(folder, 'controller.yaml'),
                     os.path.join(folder, 'plant.yaml'))
-    assert list(cfg.sections) == ['can', 'encoder', 'loop', 'publish', 'control', 'plant',
-                                  'scenario', 'drive']
+    assert list(cfg.sections) == ['can', 'encoder', 'loop', 'publish', 'collision',
+                                  'control', 'plant', 'scenario', 'drive']
     assert list(cfg.scalars) == ['autostart', 'joint_name', 'rate_hz', 'publish_every']
 
 

@@ -6,6 +6,7 @@ import os
 import pytest
 
 from tsic_ros.config import load_file, package_share_dir
+from tsic_ros.control.collision import CollisionParams
 from tsic_ros.control.params import ControllerParams
 from tsic_ros.exceptions import ConfigError
 from tsic_ros.hal.can_config import CanConfig
@@ -23,7 +24,8 @@ def test_sections_name_the_parameter_objects_in_order():
     assert list(SECTIONS.items()) == [
         ('control', ControllerParams), ('loop', LoopConfig), ('plant', PlantParams),
         ('scenario', Scenario), ('drive', DriveConfig), ('can', CanConfig),
-        ('encoder', EncoderConfig), ('publish', PublishConfig)]
+        ('encoder', EncoderConfig), ('publish', PublishConfig),
+        ('collision', CollisionParams)]
     with pytest.raises(TypeError):
         SECTIONS['extra'] = object  # one mapping, not one per caller
 

@@ -29,6 +29,6 @@ RECORDED = (JOINT_STATES, TORQUE_SENSOR, EXTERNAL_TORQUE, CONTROLLER_STATE, GROU
 # plot it.
 CONTROLLER_STATE_LABELS = ('theta_cmd_rad', 'omega_cmd_rad_s', 'theta_l_rad', 'theta_m_rad',
                            'Kf', 'theta_c_rad', 'tau_dis_nm', 'tau_bl_nm', 'tau_ext_nm',
-                           'tau_m_nm')
+                           'tau_m_nm', 'collision')
 GROUND_TRUTH_LABELS = ('theta_m_rad', 'theta_l_rad', 'omega_l_rad_s', 'tau_ext_true_nm',
                        'tau_contact_nm', 'tau_s_nm')

@@ -5,6 +5,7 @@ from typing import NamedTuple
 
 from tsic_ros.exceptions import ConfigError
 from tsic_ros.control.backlash import AteEstimator
+from tsic_ros.control.collision import CollisionDetector, CollisionParams
 from tsic_ros.control.dob import DisturbanceObserver
 from tsic_ros.control.feedback import JointFeedback
 from tsic_ros.control.filters import PseudoDerivative
@@ -49,6 +50,8 @@ class ControllerState(NamedTuple):
     fault: bool
     tau_g_nm: float
     holding: bool
+    collision: bool = False
+    """The collision reflex holds the command (comply or stop) until a new one."""
 
 
 class JointController:
@@ -60,9 +63,12 @@ class JointController:
     `params.ts_s`.
 
     :param params: a validated :class:`~tsic_ros.control.params.ControllerParams`
+    :param collision: the collision reflex, :class:`~tsic_ros.control.collision.
+        CollisionParams` (default: none)
     """
 
-    def __init__(self, params):
+    def __init__(self, params, collision=None):
+        self._collision = CollisionDetector(collision or CollisionParams())
         p = self.params = params
         ts = p.ts_s
         self._pd_m = PseudoDerivative(p.g_pd_rad_s, ts)
@@ -118,6 +124,8 @@ class JointController:
         self._impedance.reset()
         self._feedback.reset(theta_m_rad, theta_l_rad)
         self._tau_applied = 0.0
+        self._collision.reset()
+        self._hold_cmd = None
         self._fault = False
         self._reason = ''
         self._last = None
@@ -126,6 +134,27 @@ class JointController:
     def fault(self):
         """True once a step had a non-finite input or torque; latched until `reset()`."""
         return self._fault
+
+    # -- the collision reflex (control/collision.py) -------------------------------------
+
+    @property
+    def collision(self):
+        """The :class:`~tsic_ros.control.collision.CollisionDetector` (count, peak_nm)."""
+        return self._collision
+
+    @property
+    def reflex_hold_rad(self):
+        """The command the reflex holds, rad (None while no reflex holds one)."""
+        return self._hold_cmd
+
+    def clear_reflex(self):
+        """A new command arrived: the reflex lets go and the detector watches again."""
+        self._hold_cmd = None
+        self._collision.clear()
+
+    def set_collision(self, params):
+        """New `collision.*` parameters, live; a reflex in progress goes on."""
+        self._collision.params = params
 
     @staticmethod
     def rest_command_rad(theta_m_rad, theta_l_rad):
@@ -175,7 +204,14 @@ class JointController:
         tau_c = tau_ext
         if abs(tau_ext) >= self._ate_gate:
             tau_c += tau_bl
-        kf = self._kf.gain(tau_c if p.ate_compensation else tau_ext)
+        tau_sched = tau_c if p.ate_compensation else tau_ext
+        if self._collision.step(tau_sched):
+            self._react(theta_l_rad)
+        kf = self._kf.gain(tau_sched)
+        if self._hold_cmd is not None:
+            theta_cmd_rad, omega_cmd_rad_s, alpha_cmd_rad_s2 = self._hold_cmd, 0.0, 0.0
+            if self._collision.params.reaction == 'comply':
+                kf = p.jc_min_kgm2
         tau_imp = tau_c if p.ate_in_impedance else tau_ext
         alpha_c, omega_c, theta_c = self._impedance.step(tau_imp, kf)
         still = omega_cmd_rad_s == 0.0 and alpha_cmd_rad_s2 == 0.0
@@ -208,8 +244,20 @@ class JointController:
         # period, and the named record is made only when someone asks (snapshot).
         self._last = (omega_m, omega_l, tau_f, tau_ext, tau_bl, self._ate.error_rad, kf,
                       theta_c, omega_c, alpha_c, alpha_ref, tau_dis, tau_ref, tau,
-                      tau != tau_ref and not fault, fault, tau_g, self._feedback.holding)
+                      tau != tau_ref and not fault, fault, tau_g, self._feedback.holding,
+                      self._hold_cmd is not None)
         return tau
+
+    def _react(self, theta_l_rad):
+        c = self._collision
+        if c.params.reaction == 'fault':
+            if not self._fault:
+                self._fault = True
+                self._reason = (f'collision: |tau_hat| {c.peak_nm:.3g} N·m above '
+                                f'collision.torque_nm = {c.params.torque_nm:g} for '
+                                f'{c.params.cycles} periods')
+        else:  # comply, stop: the present position becomes the command
+            self._hold_cmd = theta_l_rad
 
     def snapshot(self):
         """The internals of the last step, a :class:`ControllerState` (None before one)."""

@@ -93,6 +93,13 @@ class MotorServo:
         self._fault = False
         self.fault_reason = ''
 
+    reflex_hold_rad = None
+    """The servo has no collision reflex (the loop asks every law)."""
+    collision = None
+
+    def clear_reflex(self):
+        """Nothing to clear: see :attr:`reflex_hold_rad`."""
+
     def rest_command_rad(self, theta_m_rad, theta_l_rad):
         """The command that holds the joint where it is: θm/n, rad (load side)."""
         return theta_m_rad / self.params.n

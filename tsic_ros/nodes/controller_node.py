@@ -33,7 +33,7 @@ from tsic_ros.runtime.control_loop import ControlLoop, Follow, Hold, Retune
 
 # This node's parameter sections (runtime.sections builds them; `control.ts_s` is not a
 # parameter: it is the loop's period).
-SECTIONS = ('can', 'encoder', 'loop', 'control', 'publish')
+SECTIONS = ('can', 'encoder', 'loop', 'control', 'publish', 'collision')
 # Sections that shape what configure opened: changed only while inactive.
 FIXED_WHILE_ACTIVE = ('loop.', 'can.', 'encoder.')
 
@@ -133,7 +133,7 @@ class ControllerNode(Node):
             return
         if self._loop is not None and self._loop.running:
             self._joint = joint
-            self._loop.submit(Retune(joint.control))
+            self._loop.submit(Retune(joint.control, joint.collision))
 
     # -- lifecycle ---------------------------------------------------------------------
 
@@ -184,8 +184,9 @@ class ControllerNode(Node):
             # while it holds the GIL would hold up the loop (see sample_publisher).
             samples.start(publisher_priority(joint.loop.priority) if joint.loop.realtime
                           else None)
-        self._loop = ControlLoop(self._link, JointController(joint.control), encoder_m,
-                                 encoder_l, joint.loop, self._samples.publish, t0, self._log)
+        controller = JointController(joint.control, joint.collision)
+        self._loop = ControlLoop(self._link, controller, encoder_m, encoder_l, joint.loop,
+                                 self._samples.publish, t0, self._log)
         self._loop.start()
         self.get_logger().info('activated: control loop running')
         return super().on_activate(state)
@@ -280,6 +281,10 @@ class ControllerNode(Node):
             cfg = loop.config
             values.update(mode=cfg.mode, rate_hz=cfg.rate_hz, realtime=loop.realtime_status)
             values.update(loop.stats.summary(cfg.period_s))
+            reflex = loop.controller.collision
+            values.update(collisions=reflex.count, collision_reflex=(
+                f'{reflex.params.reaction} holding since |tau_hat| {reflex.peak_nm:.3g} N·m'
+                if loop.controller.reflex_hold_rad is not None else 'watching'))
             values.update(loop.link.diagnostics())
             if self._samples is not None:
                 values.update(self._samples.diagnostics())

@@ -100,9 +100,11 @@ class Follow(NamedTuple):
 
 
 class Retune(NamedTuple):
-    """New controller parameters, switched without a bump (see JointController.retune)."""
+    """New controller parameters, switched without a bump (see JointController.retune),
+    and the collision reflex's (None: unchanged)."""
 
     params: ControllerParams
+    collision: object = None
 
 
 class LoopStats:
@@ -169,6 +171,7 @@ class ControlLoop:
         self._command = None
         self._tau = 0.0
         self._fault = False
+        self._reflex_held = False
 
     # -- handoff from ROS callbacks ----------------------------------------------------
 
@@ -287,6 +290,14 @@ class ControlLoop:
             return
         self._tau = tau
         link.send_torque(tau, enable=True)
+        held = self.controller.reflex_hold_rad
+        if held is not None and not self._reflex_held:
+            # The collision reflex replaced the command by the position it hit at: so
+            # does the loop, so that what it publishes and what follows start from there.
+            self._reflex_held = True
+            self._command.hold(held)
+            self._log('warn', f'collision: |tau_hat| {self.controller.collision.peak_nm:.3g}'
+                              f' N·m; holding {held:.4f} rad until a new command')
         publish = self.publish
         if publish is not None and self.stats.cycles % self.config.publish_every == 0:
             state = self.controller.snapshot()
@@ -301,19 +312,27 @@ class ControlLoop:
             try:
                 if isinstance(command, Retune):
                     self.controller.retune(command.params)
+                    if command.collision is not None:
+                        self.controller.set_collision(command.collision)
                 elif self._command is None:
                     # No feedback yet: nothing to start from; keep it for the next cycle.
                     inbox.appendleft(command)
                     return
-                elif isinstance(command, Hold):
-                    self._command.hold(command.position_rad, command.velocity_rad_s)
-                elif isinstance(command, Follow):
-                    self._command.follow(command.build(t_s, self._command.last))
-                else:
+                elif not isinstance(command, (Hold, Follow)):
                     raise ValueError(f'unknown command {command!r}')
+                else:
+                    self._follow(command, t_s)
             except (ValueError, ConfigError) as exc:
                 self.stats.rejected_commands += 1
                 self._log('warn', f'command rejected: {exc}')
+
+    def _follow(self, command, t_s):
+        if isinstance(command, Hold):
+            self._command.hold(command.position_rad, command.velocity_rad_s)
+        else:
+            self._command.follow(command.build(t_s, self._command.last))
+        self.controller.clear_reflex()
+        self._reflex_held = False
 
     def _enter_fault(self, reason):
         if not self._fault:

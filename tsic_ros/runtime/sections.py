@@ -14,6 +14,7 @@ file means the same thing to each of them:
 | `can`      | :class:`~tsic_ros.hal.can_config.CanConfig`         |
 | `encoder`  | :class:`~tsic_ros.hal.encoder.EncoderConfig`        |
 | `publish`  | :class:`~tsic_ros.runtime.publish_config.PublishConfig` |
+| `collision` | :class:`~tsic_ros.control.collision.CollisionParams` |
 
 The control period is not a parameter of its own where a loop rate is
 given: `control.ts_s` is `1 / loop.rate_hz`, as the controller node runs it.
@@ -23,6 +24,7 @@ import dataclasses
 import math
 import types
 
+from tsic_ros.control.collision import CollisionParams
 from tsic_ros.control.params import ControllerParams
 from tsic_ros.exceptions import ConfigError
 from tsic_ros.hal.can_config import CanConfig
@@ -44,6 +46,7 @@ SECTIONS = types.MappingProxyType({
     'can': CanConfig,
     'encoder': EncoderConfig,
     'publish': PublishConfig,
+    'collision': CollisionParams,
 })
 
 
@@ -61,6 +64,7 @@ class JointParameters:
     :param can: the bus and node id
     :param encoder: the encoders' counts per revolution
     :param publish: each controller topic's rate, in loop cycles
+    :param collision: the collision reflex (threshold in N·m, cycles, reaction)
     """
 
     control: ControllerParams = dataclasses.field(default_factory=ControllerParams)
@@ -71,6 +75,7 @@ class JointParameters:
     can: CanConfig = dataclasses.field(default_factory=CanConfig)
     encoder: EncoderConfig = dataclasses.field(default_factory=EncoderConfig)
     publish: PublishConfig = dataclasses.field(default_factory=PublishConfig)
+    collision: CollisionParams = dataclasses.field(default_factory=CollisionParams)
 
 
 def build_section(name, mapping):
@@ -110,7 +115,8 @@ def joint_parameters(sections, known=()):
         drive=build_section('drive', sections.get('drive')),
         can=build_section('can', sections.get('can')),
         encoder=build_section('encoder', sections.get('encoder')),
-        publish=build_section('publish', sections.get('publish')))
+        publish=build_section('publish', sections.get('publish')),
+        collision=build_section('collision', sections.get('collision')))
 
 
 def _period_from_rate(control, loop):

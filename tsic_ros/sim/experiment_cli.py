@@ -1,6 +1,7 @@
 """`tsic-experiment friction|table3|contact|rest|all`: the experiments in simulation.
 
 The paper's three (`all` runs them); `rest`: each feedback law at rest after a move;
+`reflex`: the wall with the collision reflex (each reaction) and without;
 `stability`: describing functions and the linearised loop (python-control); `ate_route`:
 why τ̂bl into the Kf schedule alone (the paper's route) gives little here.
 
@@ -17,7 +18,7 @@ from tsic_ros.console import ArgumentParser, note, run_cli
 
 PROG = 'tsic-experiment'
 PAPER = ('friction', 'table3', 'contact')
-NAMES = PAPER + ('rest', 'stability', 'ate_route')
+NAMES = PAPER + ('rest', 'stability', 'ate_route', 'reflex')
 
 
 def build_parser():
@@ -77,6 +78,18 @@ def format_table(name, summary):
                              f'   {drops}')
         lines.append('  (* the configured value)')
         lines.append('  ' + summary['explanation'])
+        return lines
+    if name == 'reflex':
+        lines = [f'collision reflex on the wall: |tau_hat| > {summary["torque_nm"]:g} N·m for '
+                 f'{summary["cycles"]} periods',
+                 '  reaction  peak sensor [N·m]  reduction  detected after contact [ms]'
+                 '  contact at the end [N·m]']
+        for arm in ('without', 'comply', 'stop', 'fault'):
+            m = summary[arm]
+            late = ('-' if m['detected_s'] is None
+                    else f'{1e3 * (m["detected_s"] - m["contact_s"]):.1f}')
+            lines.append(f'  {arm:<8}  {m["peak_sensor_Nm"]:>17.3f}  {m["reduction_pct"]:>8.1f} %'
+                         f'  {late:>26}  {m["final_contact_Nm"]:>24.3f}')
         return lines
     if name == 'rest':
         lines = [f'at rest after a move (default feedback: {summary["default"]}), mrad and s',

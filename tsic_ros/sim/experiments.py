@@ -17,6 +17,7 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 
 from tsic_ros.sim.simulate import simulate
+from tsic_ros.control.collision import CollisionParams
 from tsic_ros.control.feedback import FEEDBACKS
 from tsic_ros.control.friction import fit_friction
 from tsic_ros.control.params import ControllerParams
@@ -52,6 +53,9 @@ class ExperimentParams:
     contact_ramp_s: float = 0.5
     contact_wall_rad: float = 0.6
     contact_duration_s: float = 1.2
+    # The collision reflex on the wall (tsic-experiment reflex): its threshold and cycles.
+    reflex_torque_nm: float = 1.0
+    reflex_cycles: int = 3
     friction_min_speed_rad_s: float = 20.0
     friction_max_speed_rad_s: float = 300.0
     friction_points: int = 8
@@ -262,6 +266,37 @@ def contact(setup, delay_cycles=0):
     return summary, runs
 
 
+def reflex(setup):
+    """The contact experiment's wall with the collision reflex: the default controller
+    without it and with each reaction (comply, stop, fault) at `reflex_torque_nm`."""
+    ex = setup.experiment
+    scenario = dataclasses.replace(setup.scenario, wall=True, wall_angle_rad=ex.contact_wall_rad)
+    traj = contact_trajectory(ex)
+    arms = {'without': None}
+    for reaction in ('comply', 'stop', 'fault'):
+        arms[reaction] = CollisionParams(reaction=reaction, torque_nm=ex.reflex_torque_nm,
+                                         cycles=ex.reflex_cycles)
+    jobs = [(setup.control, setup.plant, scenario, traj, ex.contact_duration_s, 1, (), 0, c)
+            for c in arms.values()]
+    runs = dict(zip(arms, simulate_all(setup, jobs)))
+    ts = setup.control.ts_s
+    summary = {'torque_nm': ex.reflex_torque_nm, 'cycles': ex.reflex_cycles}
+    without = float(np.max(np.abs(runs['without']['tau_sensor_nm'])))
+    for name, run in runs.items():
+        metrics = _contact_metrics(run)
+        touched = np.flatnonzero(run['tau_contact_nm'] > 0.0)
+        held = np.flatnonzero(run['collision'] > 0.5)
+        metrics['contact_s'] = float(touched[0] * ts) if touched.size else None
+        # 'fault' leaves no hold behind: its detection shows as the torque going to zero.
+        stopped = np.flatnonzero((run['tau_m_nm'] == 0.0) & (run['t_s'] > 0.1))
+        detected = held if name != 'fault' else stopped
+        metrics['detected_s'] = float(run['t_s'][detected[0]]) if detected.size else None
+        metrics['final_contact_Nm'] = float(run['tau_contact_nm'][-1])
+        metrics['reduction_pct'] = 100.0 * (without - metrics['peak_sensor_Nm']) / without
+        summary[name] = metrics
+    return summary, runs
+
+
 # -- friction identification (Fig. 4) -------------------------------------------------
 
 def friction(setup):
@@ -434,4 +469,4 @@ def _stability(setup):
 
 
 EXPERIMENTS = {'friction': friction, 'table3': table3, 'contact': contact, 'rest': rest,
-               'stability': _stability, 'ate_route': _ate_route}
+               'stability': _stability, 'ate_route': _ate_route, 'reflex': reflex}

@@ -161,4 +161,27 @@ def experiment_figures(name, summary, runs, out_dir, n):
         return table3_figures(summary, runs, out_dir)
     if name == 'rest':
         return rest_figure(runs, out_dir, n)
+    if name == 'reflex':
+        return reflex_figure(runs, out_dir)
     return contact_figures(runs, out_dir)
+
+
+def reflex_figure(runs, out_dir):
+    """The wall without the collision reflex and with each reaction: the torque sensor
+    and the load angle from the contact on."""
+    plt = pyplot()
+    base = runs['without']
+    t0 = base['t_s'][np.argmax(base['tau_contact_nm'] > 0.0)]
+    shown = base['t_s'] > t0 - 0.02
+    fig, axes = plt.subplots(2, 1, figsize=(7, 6), sharex=True)
+    for name, run in runs.items():
+        t = run['t_s'][shown] - t0
+        axes[0].plot(t, run['tau_sensor_nm'][shown], lw=0.9, label=name)
+        axes[1].plot(t, run['theta_l_rad'][shown], lw=0.9, label=name)
+    axes[0].set_ylabel('torque sensor [N·m]')
+    axes[1].set_ylabel('θl [rad]')
+    axes[1].set_xlabel('time from contact [s]')
+    for ax in axes:
+        ax.grid(True)
+        ax.legend(fontsize=8)
+    return [save_figure(fig, out_dir, 'reflex_wall.png')]

@@ -15,11 +15,11 @@ TWO_PI = 2.0 * math.pi
 
 SIGNALS = ('t_s', 'theta_cmd_rad', 'theta_l_rad', 'theta_m_rad', 'tau_m_nm', 'tau_ext_hat_nm',
            'tau_bl_nm', 'kf', 'theta_c_rad', 'tau_dis_nm', 'tau_sensor_nm', 'tau_s_nm',
-           'tau_ext_true_nm', 'tau_contact_nm', 'ate_rad')
+           'tau_ext_true_nm', 'tau_contact_nm', 'ate_rad', 'collision')
 
 
 def simulate(ctrl_params, plant_params, scenario, trajectory, duration_s, decimate=1,
-             retunes=(), delay_cycles=0):
+             retunes=(), delay_cycles=0, collision=None):
     """Run the loop for `duration_s` and return {signal: numpy array} for `SIGNALS`.
 
     :param trajectory: any object with `sample(t) -> (pos, vel, acc)` in rad, rad/s, rad/s²
@@ -28,13 +28,15 @@ def simulate(ctrl_params, plant_params, scenario, trajectory, duration_s, decima
         the controller runs with those parameters, switched live as the node does
     :param delay_cycles: whole periods by which both encoder readings are old when the
         controller steps on them (a transport delay, as a bus adds); 0: none
+    :param collision: the collision reflex (CollisionParams; None: none). Its hold lasts to
+        the end: the trajectory is given up front, so no new command clears it
     :raises ConfigError: if a retune changes a structural parameter
     """
     import numpy as np
 
     ts = ctrl_params.ts_s
     plant = Actuator(plant_params, scenario, ts)
-    ctrl = JointController(ctrl_params)
+    ctrl = JointController(ctrl_params, collision)
     rad_m = TWO_PI / plant_params.counts_per_rev_m
     rad_l = TWO_PI / plant_params.counts_per_rev_l
     ctrl.reset(plant.motor_counts() * rad_m, plant.load_counts() * rad_l)
@@ -67,7 +69,8 @@ def simulate(ctrl_params, plant_params, scenario, trajectory, duration_s, decima
             s = snapshot()
             extend((t, p_cmd, plant.theta_l_rad, plant.theta_m_rad, tau, s.tau_ext_nm,
                     s.tau_bl_nm, s.kf_kgm2, s.theta_c_rad, s.tau_dis_nm, sensor_torque(),
-                    plant.tau_s_nm, plant.tau_ext_nm, plant.tau_contact_nm, s.ate_rad))
+                    plant.tau_s_nm, plant.tau_ext_nm, plant.tau_contact_nm, s.ate_rad,
+                    1.0 if s.collision else 0.0))
         plant_step(tau)
     rows = np.frombuffer(record, dtype=float).reshape(-1, len(SIGNALS))
     return {name: np.ascontiguousarray(rows[:, i]) for i, name in enumerate(SIGNALS)}
