@@ -19,6 +19,8 @@ controller:
       rate_hz: 1000.0
       reply_timeout_s: 0.0    # 0: 0.6 period on a timer, 1 s in free_run
       max_missed_cycles: 10   # a silent drive → zero torque and fault after this many
+      heartbeat_timeout_cycles: 500   # no DRIVE_STATUS for this many cycles → fault (0: off)
+      max_encoder_disagreement_rad: 0.05  # |θm/n − θl| drifting beyond → fault (0: off)
       publish_every: 1
       expect_sensor: true
       realtime: true          # SCHED_FIFO + mlockall where the OS allows it

@@ -4,21 +4,14 @@ import math
 
 import numpy as np
 import pytest
+from loop_rig import LoopRig
 
 from tsic_ros.control.collision import CollisionDetector, CollisionParams
-from tsic_ros.control.command import trajectory_from_points
 from tsic_ros.control.joint_controller import JointController
 from tsic_ros.control.params import ControllerParams
 from tsic_ros.control.trajectory import point_to_point
 from tsic_ros.exceptions import ConfigError
-from tsic_ros.hal.can_config import CanConfig
-from tsic_ros.hal.device import DeviceEndpoint
-from tsic_ros.hal.drive import DriveLink
-from tsic_ros.hal.encoder import EncoderConfig
-from tsic_ros.hal.virtual_drive import DriveConfig, VirtualDrive
-from tsic_ros.plant.actuator import Actuator
 from tsic_ros.plant.params import PlantParams, Scenario
-from tsic_ros.runtime.control_loop import ControlLoop, Follow, LoopConfig
 from tsic_ros.sim.simulate import simulate
 
 TS = 1e-3
@@ -93,38 +86,8 @@ def test_fault_reason_names_the_threshold():
     assert c.step(0.0, 0.0, 0.0) == 0.0
 
 
-class _Rig:
-    """ControlLoop + VirtualDrive on one in-process python-can bus (lockstep)."""
-
-    def __init__(self, collision):
-        channel = f'collision-{id(self)}'
-        self.ends = [CanConfig(channel=channel).open() for _ in range(2)]
-        self.plant = Actuator(PlantParams(), WALL, TS)
-        drive = VirtualDrive(DeviceEndpoint(self.ends[1], 1), self.plant, DriveConfig())
-        link = DriveLink(self.ends[0], 1, on_sent=lambda: drive.serve_one(1.0))
-        self.samples = []
-        self.loop = ControlLoop(link, JointController(ControllerParams(ts_s=TS), collision),
-                                *EncoderConfig().encoders(),
-                                LoopConfig(mode='free_run', rate_hz=1.0 / TS),
-                                publish=self.samples.append)
-        self.k = 0
-
-    def run(self, seconds):
-        for _ in range(int(round(seconds / TS))):
-            self.loop.run_cycle(self.k)
-            self.k += 1
-
-    def move(self, times, positions):
-        self.loop.submit(Follow(lambda t, current: trajectory_from_points(
-            t, current, times, positions)))
-
-    def close(self):
-        for end in self.ends:
-            end.close()
-
-
 def test_a_new_command_after_the_reflex_starts_where_it_held():
-    rig = _Rig(REFLEX['comply'])
+    rig = LoopRig(collision=REFLEX['comply'], scenario=WALL)
     try:
         rig.run(0.05)
         rig.move([1.0], [0.6])

@@ -152,7 +152,7 @@ def test_the_bytes_are_those_of_the_message_builders(node, joint):
             stamp, topics.CONTROLLER_STATE_LABELS,
             (s.theta_cmd_rad, s.omega_cmd_rad_s, s.theta_l_rad, s.theta_m_rad, st.kf_kgm2,
              st.theta_c_rad, st.tau_dis_nm, st.tau_bl_nm, st.tau_ext_nm, s.tau_m_nm,
-             0.0)),
+             0.0, 0.0)),
     }
     for topic, msg in expected.items():
         (raw,) = node.pubs[topic].raw

@@ -7,7 +7,7 @@ and the benchmark look them up; nothing else spells them.
 __all__ = [
     'CLOCK', 'CONTROLLER_STATE', 'CONTROLLER_STATE_LABELS', 'DIAGNOSTICS',
     'EXTERNAL_TORQUE', 'GROUND_TRUTH', 'GROUND_TRUTH_LABELS', 'JOINT_STATES', 'RECORDED',
-    'SETPOINT', 'TORQUE_SENSOR', 'TRAJECTORY',
+    'RESET_FAULT', 'SETPOINT', 'TORQUE_SENSOR', 'TRAJECTORY',
 ]
 
 JOINT_STATES = '/joint_states'
@@ -20,6 +20,8 @@ CLOCK = '/clock'
 # The controller's inputs, relative to its node name (`/controller/joint_trajectory`).
 TRAJECTORY = '~/joint_trajectory'
 SETPOINT = '~/setpoint'
+RESET_FAULT = '~/reset_fault'
+"""std_srvs/Trigger: leave the controller's fault, refused while its cause persists."""
 
 # What the recorder records by default: the controller's outputs and the plant's truth.
 RECORDED = (JOINT_STATES, TORQUE_SENSOR, EXTERNAL_TORQUE, CONTROLLER_STATE, GROUND_TRUTH)
@@ -29,6 +31,6 @@ RECORDED = (JOINT_STATES, TORQUE_SENSOR, EXTERNAL_TORQUE, CONTROLLER_STATE, GROU
 # plot it.
 CONTROLLER_STATE_LABELS = ('theta_cmd_rad', 'omega_cmd_rad_s', 'theta_l_rad', 'theta_m_rad',
                            'Kf', 'theta_c_rad', 'tau_dis_nm', 'tau_bl_nm', 'tau_ext_nm',
-                           'tau_m_nm', 'collision')
+                           'tau_m_nm', 'collision', 'fault')
 GROUND_TRUTH_LABELS = ('theta_m_rad', 'theta_l_rad', 'omega_l_rad_s', 'tau_ext_true_nm',
                        'tau_contact_nm', 'tau_s_nm')

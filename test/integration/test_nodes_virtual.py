@@ -117,6 +117,48 @@ def test_silent_drive_faults_with_zero_torque(rig):
     assert rig.loop.tau_m_nm == 0.0
 
 
+def _reset_fault(rig):
+    from std_srvs.srv import Trigger
+
+    client = rig.probe.create_client(Trigger, '/controller/reset_fault')
+    assert client.wait_for_service(timeout_sec=30)
+    future = client.call_async(Trigger.Request())
+    wait_for(future.done, 30, 'the reset_fault answer')
+    rig.probe.destroy_client(client)
+    return future.result()
+
+
+def test_reset_fault_is_refused_while_the_drive_is_silent(rig):
+    rig.plant.close()
+    wait_for(lambda: rig.loop.faulted, 30, 'the fault')
+    answer = _reset_fault(rig)
+    assert not answer.success
+    assert 'the cause persists' in answer.message and 'silent' in answer.message
+    assert rig.loop.faulted
+
+
+def test_a_collision_fault_is_published_and_reset_over_the_service():
+    """Into a wall with collision.reaction fault: the joint is still published while
+    faulted (controller_state `fault` 1, torque 0), and ~/reset_fault brings it back."""
+    rig = Rig(controller={'collision.reaction': 'fault', 'collision.torque_nm': 1.0},
+              plant={'scenario.wall': True, 'scenario.wall_angle_rad': 0.2})
+    try:
+        rig.wait_running()
+        rig.follow([(1.0, 0.5)])
+        wait_for(lambda: rig.loop.faulted, 60, 'the collision fault')
+        assert 'collision' in rig.loop.fault_reason
+        wait_for(lambda: any(v['fault'] == 1.0 for _, v in rig.states), 30,
+                 'a state flagged as faulted')
+        flagged = [v for _, v in rig.states if v['fault'] == 1.0]
+        assert all(v['tau_m_nm'] == 0.0 for v in flagged)
+        answer = _reset_fault(rig)
+        assert answer.success and 'collision' in answer.message
+        rig.run_cycles(200)
+        assert not rig.loop.faulted
+    finally:
+        rig.close()
+
+
 # -- issue 10: per-topic rates, and the threaded publisher of timer mode ------------------
 
 def test_publish_rates_are_parameters_with_ranges_and_change_live(rig):

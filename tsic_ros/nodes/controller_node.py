@@ -18,6 +18,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import ExternalShutdownException
 from rclpy.lifecycle import Node, TransitionCallbackReturn
 from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
 from tsic_ros import topics
@@ -29,11 +30,13 @@ from tsic_ros.hal.drive import DriveLink
 from tsic_ros.nodes import messages, ros_params
 from tsic_ros.nodes.sample_publisher import SamplePublisher, publisher_priority
 from tsic_ros.runtime import sections
-from tsic_ros.runtime.control_loop import ControlLoop, Follow, Hold, Retune
+from tsic_ros.runtime.control_loop import ControlLoop, Follow, Hold, ResetFault, Retune
 
 # This node's parameter sections (runtime.sections builds them; `control.ts_s` is not a
 # parameter: it is the loop's period).
 SECTIONS = ('can', 'encoder', 'loop', 'control', 'publish', 'collision')
+# How long `~/reset_fault` waits for the loop's answer (it comes within a cycle), s.
+RESET_TIMEOUT_S = 2.0
 # Sections that shape what configure opened: changed only while inactive.
 FIXED_WHILE_ACTIVE = ('loop.', 'can.', 'encoder.')
 
@@ -75,6 +78,7 @@ class ControllerNode(Node):
         self.create_subscription(JointTrajectory, topics.TRAJECTORY, self._on_trajectory, 10)
         self.create_subscription(JointState, topics.SETPOINT, self._on_setpoint, 10)
         self.create_timer(1.0, self._publish_diagnostics)
+        self.create_service(Trigger, topics.RESET_FAULT, self._on_reset_fault)
         if self.get_parameter('autostart').value:
             self.trigger_configure()
             if self._transport is not None:
@@ -151,6 +155,8 @@ class ControllerNode(Node):
             self._link = DriveLink(self._transport, joint.can.node_id,
                                    max_missed_cycles=joint.loop.max_missed_cycles,
                                    expect_sensor=joint.loop.expect_sensor,
+                                   max_status_age_cycles=(
+                                       joint.loop.heartbeat_timeout_cycles or None),
                                    on_sent=self._drive_peer)
             self._samples = SamplePublisher(self, self.joint_name, joint.control.n,
                                             joint.publish)
@@ -236,7 +242,15 @@ class ControllerNode(Node):
         self._link = None
 
     def _log(self, level, text):
-        getattr(self.get_logger(), level)(text)
+        # One call per severity: rclpy ties a call site to the severity of its first call
+        # and raises ValueError on another (in the loop's thread, where it would fault it).
+        logger = self.get_logger()
+        if level == 'error':
+            logger.error(text)
+        elif level == 'warn':
+            logger.warning(text)
+        else:
+            logger.info(text)
 
     # -- inputs ------------------------------------------------------------------------
 
@@ -269,6 +283,24 @@ class ControllerNode(Node):
         if self._loop is None or not self._loop.running:
             return self._reject('setpoint', 'the controller is not active')
         self._loop.submit(Hold(position, velocity))
+
+    def _on_reset_fault(self, request, response):
+        """`~/reset_fault`: the loop leaves its fault unless the cause persists (then the
+        message says which); the joint then holds where it is."""
+        loop = self._loop
+        if loop is None or not loop.running:
+            response.success = False
+            response.message = 'not active (activate first)'
+            return response
+        ask = ResetFault()
+        loop.submit(ask)
+        if ask.done.wait(RESET_TIMEOUT_S):
+            response.success, response.message = ask.ok, ask.reason
+        else:
+            response.success = False
+            response.message = f'the control loop did not answer within {RESET_TIMEOUT_S} s'
+        self.get_logger().info(f'reset_fault: {response.message}')
+        return response
 
     # -- outputs -----------------------------------------------------------------------
 

@@ -291,7 +291,7 @@ class SamplePublisher:
             self._state.publish(state.render(sec, nanosec, (
                 s.theta_cmd_rad, s.omega_cmd_rad_s, s.theta_l_rad, s.theta_m_rad, st.kf_kgm2,
                 st.theta_c_rad, st.tau_dis_nm, st.tau_bl_nm, st.tau_ext_nm, s.tau_m_nm,
-                1.0 if st.collision else 0.0)))
+                1.0 if st.collision else 0.0, 1.0 if st.fault else 0.0)))
             counts[topics.CONTROLLER_STATE] += 1
 
     # -- diagnostics and teardown ----------------------------------------------------------

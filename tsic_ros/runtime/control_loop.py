@@ -26,8 +26,8 @@ from tsic_ros.runtime import realtime
 from tsic_ros.runtime.pacing import Pacer, wait_until
 from tsic_ros.validation import check_ranges, ranged
 
-__all__ = ['MODES', 'ControlLoop', 'Follow', 'Hold', 'LoopConfig', 'LoopStats', 'Retune',
-           'Sample']
+__all__ = ['MODES', 'ControlLoop', 'Follow', 'Hold', 'LoopConfig', 'LoopStats', 'ResetFault',
+           'Retune', 'Sample']
 
 MODES = ('timer', 'free_run')
 
@@ -40,6 +40,16 @@ class LoopConfig:
     rate_hz: float = ranged(1000.0, 1.0, 20000.0)
     reply_timeout_s: float = ranged(0.0, 0.0, 10.0)
     max_missed_cycles: int = ranged(10, 1, 10000)
+    # A drive that answers but sends no DRIVE_STATUS has lost its heartbeat (0: not
+    # supervised). Counted in cycles, so that it holds in lockstep too.
+    heartbeat_timeout_cycles: int = ranged(500, 0, 10000000,
+                                           'no DRIVE_STATUS for this many cycles: fault')
+    # |(θm/n − θl) − its value at start| beyond this: the encoders disagree (a slipping
+    # encoder, a broken coupling, a wrong counts per rev). It must exceed the backlash b
+    # plus the largest elastic deflection the torque limit can cause, n·τmax/Ks (0.029 rad
+    # on the paper's actuator). 0: not checked.
+    max_encoder_disagreement_rad: float = ranged(0.05, 0.0, 100.0,
+                                                 'encoders disagreeing beyond this: fault')
     publish_every: int = ranged(1, 1, 100000)
     expect_sensor: bool = True
     realtime: bool = True
@@ -107,6 +117,22 @@ class Retune(NamedTuple):
     collision: object = None
 
 
+class ResetFault:
+    """Ask the loop to leave its fault (`~/reset_fault`); the loop answers in `done`.
+
+    `ok` and `reason` are set before `done` is: refused while the cause persists.
+    """
+
+    def __init__(self):
+        self.done = threading.Event()
+        self.ok = False
+        self.reason = ''
+
+    def answer(self, ok, reason):
+        self.ok, self.reason = ok, reason
+        self.done.set()
+
+
 class LoopStats:
     """Lateness of each cycle's start behind its deadline, and the loop's counters."""
 
@@ -171,12 +197,17 @@ class ControlLoop:
         self._command = None
         self._tau = 0.0
         self._fault = False
+        self._fault_state = None
         self._reflex_held = False
+        self._last = None
+        self._e0_rad = None
+        self._ratio = 1.0
 
     # -- handoff from ROS callbacks ----------------------------------------------------
 
     def submit(self, command):
-        """Hand a :class:`Hold`, :class:`Follow` or :class:`Retune` to the loop.
+        """Hand a :class:`Hold`, :class:`Follow`, :class:`Retune` or :class:`ResetFault` to
+        the loop.
 
         It takes effect at the start of the next cycle; a rejected one is counted in
         `stats.rejected_commands` and logged.
@@ -260,33 +291,34 @@ class ControlLoop:
         link = self.link
         link.send_sync()
         result = link.collect(self.config.timeout_s)
+        self._last = result
         self._drain_inbox(t_s)
         if self._fault:
             link.send_torque(0.0, enable=False)
+            self._publish_faulted(t_s, result)
             return
-        if result.drive_state == DriveState.FAULT:
-            self._enter_fault(f'drive fault: {describe_fault(result.fault_code)}')
-            link.send_torque(0.0, enable=False)
-            return
-        if not result.feedback_ok:
+        reason = self._fault_of(result)
+        if reason is None and not result.feedback_ok:
+            # One lost reply: hold the last torque, as a drive would between commands.
             self.stats.missed_feedback += 1
-            if result.timed_out:
-                self._enter_fault(f'drive silent for {result.missed_cycles} cycles')
-                link.send_torque(0.0, enable=False)
-            else:
-                # One lost reply: hold the last torque, as a drive would between commands.
-                link.send_torque(self._tau, enable=True)
+            link.send_torque(self._tau, enable=True)
+            return
+        if reason is not None:
+            self.stats.missed_feedback += not result.feedback_ok
+            self._enter_fault(reason)
+            link.send_torque(0.0, enable=False)
+            self._publish_faulted(t_s, result)
             return
         theta_m = self.encoder_m.to_rad(result.motor_counts)
         theta_l = self.encoder_l.to_rad(result.load_counts)
         if self._command is None:
-            self.controller.reset(theta_m, theta_l)
-            self._command = CommandSource(self.controller.rest_command_rad(theta_m, theta_l))
+            self._start_from(theta_m, theta_l)
         p_cmd, v_cmd, a_cmd = self._command.sample(t_s)
         tau = self.controller.step(theta_m, theta_l, p_cmd, v_cmd, a_cmd)
         if self.controller.fault:
             self._enter_fault(self.controller.fault_reason)
             link.send_torque(0.0, enable=False)
+            self._publish_faulted(t_s, result)
             return
         self._tau = tau
         link.send_torque(tau, enable=True)
@@ -305,12 +337,87 @@ class ControlLoop:
             publish(Sample(t_s, p_cmd, v_cmd, theta_m, theta_l, state.omega_l_rad_s, tau,
                            math.nan if sensor is None else sensor, state))
 
+    def _fault_of(self, result):
+        """Why this cycle's replies are a fault (None: they are not)."""
+        if result.drive_state == DriveState.FAULT:
+            return f'drive fault: {describe_fault(result.fault_code)}'
+        if not result.feedback_ok:
+            if result.timed_out:
+                return f'drive silent for {result.missed_cycles} cycles'
+            return None
+        # A heartbeat counts once one came: a drive is known by its first DRIVE_STATUS.
+        if result.status_stale and self.link.state is not None:
+            return (f'drive heartbeat lost: no DRIVE_STATUS for more than '
+                    f'{self.config.heartbeat_timeout_cycles} cycles')
+        return self._disagreement(result)
+
+    def _disagreement(self, result):
+        limit = self.config.max_encoder_disagreement_rad
+        if not limit or self._e0_rad is None:
+            return None
+        e = (self.encoder_m.to_rad(result.motor_counts) / self._ratio
+             - self.encoder_l.to_rad(result.load_counts))
+        drift = e - self._e0_rad
+        if abs(drift) > limit:
+            return (f'encoders disagree: θm/n − θl moved {drift:+.4f} rad since the start '
+                    f'(max_encoder_disagreement_rad = {limit:g}): a slipping encoder, a '
+                    'broken coupling or a wrong counts per rev')
+        return None
+
+    def _start_from(self, theta_m, theta_l):
+        """Start (or restart after a fault reset) from where the joint is: hold there."""
+        self.controller.reset(theta_m, theta_l)
+        self._command = CommandSource(self.controller.rest_command_rad(theta_m, theta_l))
+        self._ratio = self.controller.params.n
+        self._e0_rad = theta_m / self._ratio - theta_l
+
+    def _publish_faulted(self, t_s, result):
+        """While faulted the joint is still seen: its encoders, torque zero, `fault` set."""
+        publish = self.publish
+        if (publish is None or not result.feedback_ok or self._fault_state is None
+                or self.stats.cycles % self.config.publish_every):
+            return
+        theta_m = self.encoder_m.to_rad(result.motor_counts)
+        theta_l = self.encoder_l.to_rad(result.load_counts)
+        sensor = result.sensor_torque_nm
+        held = self._command.last if self._command is not None else (theta_l, 0.0, 0.0)
+        publish(Sample(t_s, held[0], 0.0, theta_m, theta_l, self._fault_state.omega_l_rad_s,
+                       0.0, math.nan if sensor is None else sensor, self._fault_state))
+
+    def _reset_fault(self, request):
+        if not self._fault:
+            request.answer(True, 'not faulted')
+            return
+        result = self._last
+        reason = None if result is None else self._fault_of(result)
+        if result is None or not result.feedback_ok:
+            reason = reason or 'no feedback from the drive'
+        if result is not None and result.drive_state == DriveState.FAULT:
+            # A real drive leaves FAULT on a fault reset: ask it, the caller asks again.
+            self.link.reset_fault()
+            reason = f'{reason}; a fault reset was sent to the drive, try again'
+        if reason is not None:
+            request.answer(False, f'the cause persists: {reason}')
+            return
+        theta_m = self.encoder_m.to_rad(result.motor_counts)
+        theta_l = self.encoder_l.to_rad(result.load_counts)
+        self._start_from(theta_m, theta_l)
+        self._reflex_held = False
+        was = self.fault_reason
+        self._fault = False
+        self.fault_reason = ''
+        self._fault_state = None
+        self._log('info', f'fault reset ({was}): holding {theta_l:.4f} rad')
+        request.answer(True, f'reset from: {was}')
+
     def _drain_inbox(self, t_s):
         inbox = self._inbox
         while inbox:
             command = inbox.popleft()
             try:
-                if isinstance(command, Retune):
+                if isinstance(command, ResetFault):
+                    self._reset_fault(command)
+                elif isinstance(command, Retune):
                     self.controller.retune(command.params)
                     if command.collision is not None:
                         self.controller.set_collision(command.collision)
@@ -338,5 +445,10 @@ class ControlLoop:
         if not self._fault:
             self._fault = True
             self.fault_reason = reason
+            state = self.controller.snapshot()
+            if state is not None:
+                flags = {'fault': True, 'tau_m_nm': 0.0, 'saturated': False}
+                self._fault_state = state._replace(
+                    **{k: v for k, v in flags.items() if k in state._fields})
             self._log('error', f'FAULT: {reason}; torque set to zero, drive disabled')
         self._tau = 0.0

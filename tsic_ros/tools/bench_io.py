@@ -274,7 +274,7 @@ def _series(rate_hz):
     cs = np.column_stack([run['theta_cmd_rad'], omega_cmd, run['theta_l_rad'],
                           run['theta_m_rad'], run['kf'], run['theta_c_rad'],
                           run['tau_dis_nm'], run['tau_bl_nm'], run['tau_ext_hat_nm'],
-                          run['tau_m_nm'], run['collision']])
+                          run['tau_m_nm'], run['collision'], np.zeros(len(run['t_s']))])
     gt = np.column_stack([run['theta_m_rad'], run['theta_l_rad'], omega_l,
                           run['tau_ext_true_nm'], run['tau_contact_nm'], run['tau_s_nm']])
     js = np.column_stack([run['theta_l_rad'], omega_l, n * run['tau_m_nm']])

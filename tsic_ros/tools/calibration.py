@@ -404,6 +404,8 @@ def calibrate(link, joint, plan=None, progress=None):
     encoders = joint.encoder.encoders()
     servo = ServoParams.from_controller(control, travel_rad=plan.travel_rad,
                                         max_error_rad=plan.max_error_rad)
+    # The calibration is what checks the encoders: the loop's own check would fault first.
+    loop = dataclasses.replace(loop, max_encoder_disagreement_rad=0.0)
     session = _Session(link, encoders, loop, servo, plan, progress)
     report = Report(load_rad_per_count=encoders[1].resolution_rad, gravity=plan.gravity)
     n = control.n
