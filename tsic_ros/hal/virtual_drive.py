@@ -2,31 +2,115 @@
 
 No ROS here: `VirtualDrive.serve_one()` handles one frame event, so the plant node, the
 in-process tests and the benchmarks share one implementation of the drive's behaviour.
+
+It behaves as a real drive does (issue 11 item 4): a command watchdog counted in SYNCs,
+and optionally on the wall clock for a bus gone quiet (torque off and a latched
+COMMAND_TIMEOUT fault with its EMCY), a heartbeat (DRIVE_STATUS every
+`heartbeat_every` periods and on every state change), and faults injected on demand
+(:class:`InjectConfig`), so that every fault the controller must detect can be produced
+over the bus.
 """
 
 import dataclasses
+import random
+import time
 
 from tsic_ros.exceptions import ConfigError
 from tsic_ros.hal import codec
+from tsic_ros.hal.codec import Kind
 from tsic_ros.hal.faults import DriveState, FaultCode
+from tsic_ros.hal.transport import Counters
 from tsic_ros.plant.actuator import Actuator
+from tsic_ros.validation import check_ranges, ranged
+
+__all__ = ['INJECT_MODES', 'DriveConfig', 'InjectConfig', 'InjectCounters', 'VirtualDrive']
+
+INJECT_MODES = ('none', 'encoder_slip', 'emcy', 'silent', 'garbage')
+
+_INT32 = 1 << 32
+_INT32_MIN = -(1 << 31)
+
+
+def _require_int(instance, names):
+    """:raises ConfigError: naming the first of `names` that is not an int (bool is not)."""
+    for name in names:
+        value = getattr(instance, name)
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f'{name} must be an integer, got {value!r}')
+
+
+def _int32(value):
+    """`value` as a 32-bit position register holds it: wrapped into int32 (counts)."""
+    return (value - _INT32_MIN) % _INT32 + _INT32_MIN
 
 
 @dataclasses.dataclass(frozen=True)
 class DriveConfig:
-    """The drive's own limits and supervision."""
+    """The drive's own limits and supervision (the `drive.*` parameters)."""
 
-    tau_m_max_nm: float = 0.64
-    command_timeout_cycles: int = 50
-    heartbeat_every: int = 100
+    tau_m_max_nm: float = ranged(0.64, 0.0, 1000.0, 'torque limit of the drive (motor side)')
+    command_timeout_cycles: int = ranged(
+        50, 1, 10_000_000, 'watchdog: periods (SYNCs) without a torque command while enabled '
+        'before torque off and a COMMAND_TIMEOUT fault')
+    heartbeat_every: int = ranged(100, 1, 10_000_000, 'DRIVE_STATUS every N periods')
+    # With the SYNC master gone (the controller killed) no SYNC counts the periods: the
+    # watchdog then runs on the wall clock, never shorter than command_timeout_cycles
+    # periods, so that a slow rate cannot trip it. Off by default: tools that pause a
+    # loop with the drive enabled (bench_timer's empty brackets) would see it trip.
+    command_timeout_s: float = ranged(
+        0.0, 0.0, 60.0, 'watchdog on the wall clock when the bus is quiet: no command for '
+        'this long (at least command_timeout_cycles periods) while enabled; 0: off')
 
     def __post_init__(self):
         if not self.tau_m_max_nm > 0.0:
-            raise ConfigError(f'tau_m_max_nm must be > 0, got {self.tau_m_max_nm}')
-        if self.command_timeout_cycles < 1:
-            raise ConfigError('command_timeout_cycles must be >= 1')
-        if self.heartbeat_every < 1:
-            raise ConfigError('heartbeat_every must be >= 1')
+            raise ConfigError(f'tau_m_max_nm must be > 0, got {self.tau_m_max_nm!r}')
+        _require_int(self, ('command_timeout_cycles', 'heartbeat_every'))
+        check_ranges(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class InjectConfig:
+    """A fault the virtual drive produces on the bus (the `inject.*` parameters).
+
+    `mode`:
+
+    - ``none``: a healthy drive;
+    - ``encoder_slip``: the motor encoder slips against the load one, `slip_counts` counts
+      per period (the plant itself is untouched); the offset stays after the slipping;
+    - ``emcy``: once on entering the mode (or on a new `emcy_code` in it), an EMCY with
+      `emcy_code` and the FAULT state, torque off, latched until the controller's reset;
+    - ``silent``: the drive neither sends nor hears anything (a cut cable, a bus-off
+      transceiver); SYNC still advances the simulation, the last torque stays until the
+      drive's own watchdog takes it off (its EMCY unsent); back on the bus it sends its
+      DRIVE_STATUS at once;
+    - ``garbage``: after its replies, `garbage_per_period` random frames per period.
+    """
+
+    mode: str = dataclasses.field(default='none', metadata={
+        'doc': 'injected fault: ' + ' | '.join(INJECT_MODES)})
+    emcy_code: int = ranged(
+        int(FaultCode.OVERCURRENT), 1, int(max(FaultCode)),
+        'fault code of the injected EMCY: ' + ', '.join(
+            f'{c.value} {c.name.lower()}' for c in FaultCode if c))
+    slip_counts: int = ranged(50, -100_000, 100_000,
+                              'motor-encoder counts added per period while slipping')
+    garbage_per_period: int = ranged(
+        1, 0, 100, 'random frames per period (random ids and lengths, every other one on '
+        "this node's reply ids with random payloads)")
+    seed: int = ranged(0, 0, 2**31 - 1, 'seed of the garbage, reseeded on entering it')
+
+    def __post_init__(self):
+        if self.mode not in INJECT_MODES:
+            raise ConfigError(f'mode must be one of {INJECT_MODES}, got {self.mode!r}')
+        _require_int(self, ('emcy_code', 'slip_counts', 'garbage_per_period', 'seed'))
+        check_ranges(self)
+
+
+class InjectCounters(Counters):
+    """What the injection did, since the drive was made."""
+
+    __slots__ = ('slip_periods', 'emcy_injected', 'silent_periods', 'commands_unheard',
+                 'garbage_sent')
 
 
 class VirtualDrive:
@@ -40,26 +124,55 @@ class VirtualDrive:
     :param actuator: :class:`~tsic_ros.plant.actuator.Actuator`
     :param config: :class:`DriveConfig`
     :param on_period: called with the actuator after every period (ground truth, clock)
+    :param inject: :class:`InjectConfig`; assign :attr:`inject` to change it live (read
+        once per period, at the SYNC)
     """
 
-    def __init__(self, endpoint, actuator: Actuator, config: DriveConfig, on_period=None):
+    def __init__(self, endpoint, actuator: Actuator, config: DriveConfig, on_period=None,
+                 inject=None):
         self.endpoint = endpoint
         self.actuator = actuator
         self.config = config
+        self.inject = InjectConfig() if inject is None else inject
+        self.injected = InjectCounters()
         self.state = DriveState.DISABLED
         self.fault_code = FaultCode.NONE
         self.periods = 0
         self._torque_nm = 0.0
         self._since_command = 0
+        self._command_wall_s = time.monotonic()
         self._on_period = on_period
+        # The injection in force this period: a new `inject` takes effect at a SYNC.
+        self._active = InjectConfig()
+        self._silent = False
+        self._slip = 0
+        self._rng = random.Random(0)
+        self._garbage_k = 0
+        node = endpoint.node_id
+        # A babbling drive garbles what it sends. Never SYNC nor its own TORQUE_CMD: where
+        # the interface loops a node's frames back to it (udp_multicast), it would hear
+        # them and step the plant or take a random command.
+        self._garbage_own = tuple((codec.frame_id(kind, node), codec.DLC[kind]) for kind in (
+            Kind.FEEDBACK, Kind.TORQUE_SENSOR, Kind.DRIVE_STATUS, Kind.EMCY))
+        self._garbage_never = frozenset((codec.SYNC_ID, codec.torque_cmd_id(node)))
+
+    @property
+    def slip_offset_counts(self):
+        """Counts the motor encoder has slipped so far (added to what it reports)."""
+        return self._slip
 
     def serve_one(self, timeout_s):
-        """Wait up to `timeout_s` for one SYNC or TORQUE_CMD and act on it.
+        """Wait up to `timeout_s` (s) for one SYNC or TORQUE_CMD and act on it.
+
+        A wait that ends with nothing runs the wall-clock watchdog.
 
         :returns: the event handled, or None when nothing came.
         """
         event = self.endpoint.recv(timeout_s)
         if event is None:
+            # Only after a real wait: a poll (serve_pending) says nothing about the bus.
+            if timeout_s and self.state == DriveState.ENABLED:
+                self._check_quiet()
             return None
         if type(event) is codec.Sync:
             self._on_sync(event.counter)
@@ -82,6 +195,10 @@ class VirtualDrive:
 
     def _on_sync(self, counter):
         cfg = self.config
+        inject = self.inject
+        if inject is not self._active:
+            self._enter(inject)
+        mode = inject.mode
         if self.state == DriveState.ENABLED:
             self._since_command += 1
             if self._since_command > cfg.command_timeout_cycles:
@@ -90,15 +207,30 @@ class VirtualDrive:
         act = self.actuator
         act.step(torque)
         self.periods += 1
-        ep = self.endpoint
-        ep.send_feedback(counter, act.motor_counts(), act.load_counts())
-        ep.send_torque_sensor(counter, act.sensor_torque_nm())
-        if self.periods % cfg.heartbeat_every == 0:
-            ep.send_status(int(self.state), int(self.fault_code))
+        if mode == 'silent':
+            self.injected.silent_periods += 1
+        else:
+            motor = act.motor_counts()
+            if mode == 'encoder_slip':
+                self._slip = _int32(self._slip + inject.slip_counts)
+                self.injected.slip_periods += 1
+            if self._slip:
+                # A slipped encoder's register wraps; the codec would refuse beyond int32.
+                motor = _int32(motor + self._slip)
+            ep = self.endpoint
+            ep.send_feedback(counter, motor, act.load_counts())
+            ep.send_torque_sensor(counter, act.sensor_torque_nm())
+            if self.periods % cfg.heartbeat_every == 0:
+                ep.send_status(int(self.state), int(self.fault_code))
+            if mode == 'garbage':
+                self._send_garbage(inject.garbage_per_period)
         if self._on_period is not None:
             self._on_period(act)
 
     def _on_command(self, cmd):
+        if self._silent:
+            self.injected.commands_unheard += 1
+            return
         if cmd.fault_reset and self.state == DriveState.FAULT:
             self.fault_code = FaultCode.NONE
             self._set_state(DriveState.DISABLED)
@@ -106,6 +238,7 @@ class VirtualDrive:
         if self.state == DriveState.FAULT:
             return
         self._since_command = 0
+        self._command_wall_s = time.monotonic()
         if cmd.enable:
             limit = self.config.tau_m_max_nm
             self._torque_nm = min(max(cmd.torque, -limit), limit)
@@ -114,13 +247,57 @@ class VirtualDrive:
             self._torque_nm = 0.0
             self._set_state(DriveState.DISABLED)
 
+    def _check_quiet(self):
+        """The watchdog when no SYNC counts the periods: fault after the wall-clock time."""
+        cfg = self.config
+        if cfg.command_timeout_s <= 0.0:
+            return
+        limit = max(cfg.command_timeout_s, cfg.command_timeout_cycles * self.actuator.ts_s)
+        if time.monotonic() - self._command_wall_s > limit:
+            self._fault(FaultCode.COMMAND_TIMEOUT)
+
+    def _enter(self, inject):
+        """Take up a new injection at the start of a period."""
+        old, self._active = self._active, inject
+        mode = inject.mode
+        was_silent, self._silent = self._silent, mode == 'silent'
+        if was_silent and not self._silent:
+            # Back on the bus, as a node after a bus-off: say at once what state it is in.
+            self.endpoint.send_status(int(self.state), int(self.fault_code))
+        if mode == 'emcy' and (old.mode != 'emcy' or old.emcy_code != inject.emcy_code):
+            self.injected.emcy_injected += 1
+            self._fault(FaultCode(inject.emcy_code))
+        if mode == 'garbage' and (old.mode != 'garbage' or old.seed != inject.seed):
+            self._rng = random.Random(inject.seed)  # the same garbage for the same seed
+            self._garbage_k = 0
+
+    def _send_garbage(self, count):
+        """`count` random frames through the transport; odd ones on this node's reply ids
+        with a payload of the right length, even ones with a random id and length."""
+        rng = self._rng
+        send = self.endpoint.transport.try_send
+        never = self._garbage_never
+        for _ in range(count):
+            self._garbage_k += 1
+            if self._garbage_k & 1:
+                arbitration_id, length = rng.choice(self._garbage_own)
+            else:
+                arbitration_id = rng.randrange(0x800)
+                while arbitration_id in never:
+                    arbitration_id = rng.randrange(0x800)
+                length = rng.randrange(9)
+            if send(arbitration_id, rng.randbytes(length)):
+                self.injected.garbage_sent += 1
+
     def _set_state(self, state):
         if state != self.state:
             self.state = state
-            self.endpoint.send_status(int(state), int(self.fault_code))
+            if not self._silent:
+                self.endpoint.send_status(int(state), int(self.fault_code))
 
     def _fault(self, code):
         self.fault_code = code
         self._torque_nm = 0.0
-        self.endpoint.send_fault_emcy(code)
+        if not self._silent:
+            self.endpoint.send_fault_emcy(code)
         self._set_state(DriveState.FAULT)

@@ -3,6 +3,9 @@
 It publishes the simulated clock on /clock (one tick per SYNC, so the nodes that run with
 use_sim_time see simulated time however fast the host is) and the ground truth on
 /tsic/plant/ground_truth, which the controller never reads.
+
+Faults are injected through the `inject.*` parameters (hal.virtual_drive.InjectConfig),
+live: `ros2 param set /plant inject.mode emcy` makes the drive send an EMCY and fault.
 """
 
 import sys
@@ -20,16 +23,18 @@ from tsic_ros import topics
 from tsic_ros.console import run_cli
 from tsic_ros.exceptions import ConfigError, TsicError
 from tsic_ros.hal.device import DeviceEndpoint
-from tsic_ros.hal.virtual_drive import VirtualDrive
+from tsic_ros.hal.virtual_drive import InjectConfig, VirtualDrive
 from tsic_ros.nodes import messages, ros_params
 from tsic_ros.plant.actuator import Actuator
 from tsic_ros.runtime import sections
 from tsic_ros.runtime.control_loop import LoopConfig
-from tsic_ros.validation import ranges_of
+from tsic_ros.validation import build_dataclass, ranges_of
 
 # This node's parameter sections (built by runtime.sections); `can` and `plant` are fixed
 # once it runs.
 SECTIONS = ('can', 'plant', 'scenario', 'drive')
+# The plant's own section, not one of the joint's (runtime.sections): changeable live.
+INJECT = 'inject'
 
 
 class PlantNode(Node):
@@ -60,12 +65,15 @@ class PlantNode(Node):
         self._names = {
             name: ros_params.declare_dataclass(self, name, sections.SECTIONS[name]())
             for name in SECTIONS}
+        self._inject_names = ros_params.declare_dataclass(self, INJECT, InjectConfig())
         joint = self._build()
+        inject = self._build_inject()
         rate = self.get_parameter('rate_hz').value
         self._transport = joint.can.open()
         endpoint = DeviceEndpoint(self._transport, joint.can.node_id)
         self.actuator = Actuator(joint.plant, joint.scenario, 1.0 / rate)
-        self.drive = VirtualDrive(endpoint, self.actuator, joint.drive, self._on_period)
+        self.drive = VirtualDrive(endpoint, self.actuator, joint.drive, self._on_period,
+                                  inject=inject)
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         self._pub_truth = self.create_publisher(JointState, topics.GROUND_TRUTH, qos)
         self._pub_clock = self.create_publisher(Clock, topics.CLOCK, qos)
@@ -92,10 +100,19 @@ class PlantNode(Node):
         ros_params.check_interface(joint.can.interface)
         return joint
 
+    def _build_inject(self, overrides=None):
+        """:class:`~tsic_ros.hal.virtual_drive.InjectConfig` of the `inject.*` parameters.
+
+        :raises ConfigError: naming the parameter.
+        """
+        values = ros_params.read_section(self, INJECT, self._inject_names, overrides)
+        return build_dataclass(InjectConfig, values, INJECT)
+
     def _validate(self, parameters):
         overrides = {p.name: p.value for p in parameters}
         try:
             self._build(overrides)
+            self._build_inject(overrides)
             fixed = [n for n in overrides if n.startswith(('plant.', 'can.'))]
             if fixed:
                 raise ConfigError(f'{fixed[0]} is fixed once the plant runs (restart the node)')
@@ -108,6 +125,11 @@ class PlantNode(Node):
         joint = self._build()
         self.actuator.scenario = joint.scenario
         self.drive.config = joint.drive
+        # Read by the drive once per period, at the SYNC: a swap is atomic too.
+        inject = self._build_inject()
+        if inject != self.drive.inject:
+            self.get_logger().warning(f'fault injection: {_describe(inject)}')
+        self.drive.inject = inject
         self._read_rates()
 
     def _serve(self):
@@ -155,6 +177,13 @@ class PlantNode(Node):
     def destroy_node(self):
         self.close()
         return super().destroy_node()
+
+
+def _describe(inject):
+    """One line for the log: the mode and the fields it uses."""
+    used = {'encoder_slip': ('slip_counts',), 'emcy': ('emcy_code',),
+            'garbage': ('garbage_per_period', 'seed')}.get(inject.mode, ())
+    return ' '.join([inject.mode, *(f'{name}={getattr(inject, name)}' for name in used)])
 
 
 def main(args=None):

@@ -1,0 +1,81 @@
+"""The plant node's fault injection: `inject.*` parameters set live reach the drive.
+
+The real PlantNode (rclpy) answers from its own thread on a `virtual` bus; the other end
+is the controller's DriveLink, so what is checked is what a controller would see.
+"""
+
+import os
+import time
+
+import pytest
+import rclpy
+from rclpy.parameter import Parameter
+
+from nodes_harness import wait_for
+from tsic_ros.hal.drive import DriveLink
+from tsic_ros.hal.faults import EMCY_FOR_FAULT, DriveState, FaultCode
+from tsic_ros.hal.transport import CanTransport
+from tsic_ros.nodes.plant_node import PlantNode
+
+
+@pytest.fixture
+def bench():
+    channel = f'tsic-faults{os.getpid()}_{time.monotonic_ns()}'
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    plant = PlantNode(context=context, parameter_overrides=[
+        Parameter('can.interface', value='virtual'), Parameter('can.channel', value=channel)])
+    transport = CanTransport('virtual', channel)
+    link = DriveLink(transport, plant.drive.endpoint.node_id)
+    yield plant, link
+    transport.close()
+    plant.destroy_node()
+    rclpy.try_shutdown(context=context)
+
+
+def cycle(link, timeout_s=2.0, torque=0.1):
+    """One lockstep cycle against the plant's thread: SYNC, replies, enabling command."""
+    link.send_sync()
+    result = link.collect(timeout_s)
+    link.send_torque(torque, enable=True)
+    return result
+
+
+def test_inject_mode_set_live_faults_the_drive_over_the_bus(bench):
+    plant, link = bench
+    wait_for(lambda: cycle(link).feedback_ok and plant.drive.state == DriveState.ENABLED,
+             10, 'the plant to answer and enable')
+    results = plant.set_parameters([Parameter('inject.emcy_code', value=7),
+                                    Parameter('inject.mode', value='emcy')])
+    assert all(r.successful for r in results)
+    assert plant.drive.inject.mode == 'emcy'
+    wait_for(lambda: cycle(link).drive_state == DriveState.FAULT, 10, 'the injected fault')
+    info = EMCY_FOR_FAULT[FaultCode.LOAD_ENCODER]
+    assert link.last_emcy == (info.error_code, info.error_register, FaultCode.LOAD_ENCODER)
+    assert link.fault_code == FaultCode.LOAD_ENCODER
+    assert plant.drive.state == DriveState.FAULT
+    # Latched until the controller's reset, as a real drive's fault; then back to work.
+    link.reset_fault()
+    wait_for(lambda: cycle(link).drive_state == DriveState.ENABLED, 10, 'the reset')
+    # Silent, live: no reply at all, while the plant goes on stepping.
+    assert plant.set_parameters([Parameter('inject.mode', value='silent')])[0].successful
+    wait_for(lambda: cycle(link, 0.05).missed_cycles >= 3, 10, 'the drive to fall silent')
+    periods = plant.drive.periods
+    link.send_sync()
+    wait_for(lambda: plant.drive.periods > periods, 10, 'the plant to step while silent')
+    assert plant.drive.injected.silent_periods >= 3
+    assert plant.drive.injected.commands_unheard >= 2
+
+
+def test_inject_parameters_are_declared_with_ranges_and_validated(bench):
+    plant, _ = bench
+    desc = plant.describe_parameter('inject.emcy_code')
+    assert (desc.integer_range[0].from_value, desc.integer_range[0].to_value) == (1, 9)
+    assert 'overcurrent' in desc.description
+    assert 'encoder_slip' in plant.describe_parameter('inject.mode').description
+    for name, value in (('inject.mode', 'bogus'), ('inject.slip_counts', 10**6),
+                        ('inject.garbage_per_period', -1)):
+        result = plant.set_parameters([Parameter(name, value=value)])[0]
+        assert not result.successful and name.split('.')[1] in result.reason, name
+    assert plant.get_parameter('inject.mode').value == 'none'
+    assert plant.drive.inject.mode == 'none'
