@@ -281,11 +281,29 @@ def test_poll_keeps_state_current_between_cycles(link, dev):
     assert link.state is DriveState.ENABLED
 
 
-def test_unknown_state_value_is_kept_raw(link, buses):
-    data = bytes([7, 0, 0, 0, 0, 0, 0, 0])  # a state the codec cannot encode
+@pytest.mark.parametrize('data', [
+    bytes([7, 0, 0, 0, 0, 0, 0, 0]),    # a state not in the contract
+    bytes([2, 20, 0, 0, 0, 0, 0, 0]),   # FAULT with an unknown code: 'unknown(20)'
+    bytes([2, 0, 0, 0, 0, 0, 0, 0]),    # FAULT without a code
+    bytes([1, 3, 0, 0, 0, 0, 0, 0]),    # ENABLED with a fault code
+])
+def test_a_drive_status_outside_the_contract_is_counted_not_acted_on(link, buses, data):
+    """Issue 11 item 7: a garbage DRIVE_STATUS latched `drive fault: unknown(20)`."""
     raw_send(buses[2], codec.drive_status_id(NODE), data)
     link.poll()
-    assert link.state == 7 and not isinstance(link.state, DriveState)
+    assert link.state is None and link.fault_code == 0
+    assert link.counters.invalid == 1 and link.counters.status_frames == 1
+
+
+def test_an_emcy_whose_codes_do_not_go_together_is_counted_not_acted_on(link, buses):
+    bad = codec.encode_emcy(0x2310, 0x01, 1)  # overcurrent's code with command timeout's
+    raw_send(buses[2], codec.emcy_id(NODE), bad)
+    link.poll()
+    assert link.state is None and link.counters.invalid == 1
+    good = codec.encode_emcy(0x8130, 0x11, 1)  # command timeout, as EMCY_FOR_FAULT has it
+    raw_send(buses[2], codec.emcy_id(NODE), good)
+    link.poll()
+    assert link.state == DriveState.FAULT and link.fault_code == 1
 
 
 class FailingSend(CanTransport):

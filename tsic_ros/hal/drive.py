@@ -20,9 +20,11 @@ from typing import Callable, Dict, NamedTuple, Optional, Union
 from tsic_ros.exceptions import ConfigError, FrameError, TransportError
 from tsic_ros.hal import codec
 from tsic_ros.hal.codec import Kind
-from tsic_ros.hal.faults import DriveState
+from tsic_ros.hal.faults import EMCY_FOR_FAULT, DriveState, FaultCode
 from tsic_ros.hal.transport import CanTransport, Counters, Frame
 
+_STATES = frozenset(int(state) for state in DriveState)
+_FAULTS = frozenset(int(code) for code in FaultCode)
 # Every SYNC payload precomputed: the loop's SYNC costs no encoding at all.
 _SYNC_DATA = tuple(codec.encode_sync(counter) for counter in range(256))
 
@@ -67,13 +69,29 @@ class LinkCounters(Counters):
 
     __slots__ = ('cycles', 'feedback_missed', 'sensor_missed', 'stale', 'duplicate',
                  'foreign', 'status_frames', 'heartbeat_gaps', 'emcy_frames', 'timeouts',
-                 'send_failures', 'recv_errors')
+                 'send_failures', 'recv_errors', 'invalid')
 
 
 
 def _check_count(name: str, value: object) -> None:
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
         raise ConfigError(f'{name}: {value!r} is not an integer >= 1')
+
+
+def _status_valid(status: codec.DriveStatus) -> bool:
+    """A DRIVE_STATUS the contract allows: a known state and fault code, and a fault code
+    exactly when the state is FAULT (hw/tsic.dbc's value tables)."""
+    if status.state not in _STATES or status.fault_code not in _FAULTS:
+        return False
+    return (status.state == DriveState.FAULT) == (status.fault_code != FaultCode.NONE)
+
+
+def _emcy_valid(emcy: codec.Emcy) -> bool:
+    """An EMCY whose error code and register are the ones its fault code goes with
+    (faults.EMCY_FOR_FAULT): 24 bits a random payload must all get right."""
+    info = EMCY_FOR_FAULT.get(emcy.fault_code) if emcy.fault_code in _FAULTS else None
+    return (info is not None and emcy.error_code == info.error_code
+            and emcy.error_register == info.error_register)
 
 
 def _state(value: int) -> Union[DriveState, int]:
@@ -297,6 +315,10 @@ class DriveLink:
 
     def _on_status(self, status: codec.DriveStatus) -> None:
         self.counters.status_frames += 1
+        if not _status_valid(status):
+            # Not in the contract (a forged or corrupted frame): counted, never acted on.
+            self.counters.invalid += 1
+            return
         if self.heartbeat is not None and status.heartbeat != (self.heartbeat + 1) & 0xFF:
             self.counters.heartbeat_gaps += 1
         self.heartbeat = status.heartbeat
@@ -306,6 +328,9 @@ class DriveLink:
 
     def _on_emcy(self, emcy: codec.Emcy) -> None:
         self.counters.emcy_frames += 1
+        if not _emcy_valid(emcy):
+            self.counters.invalid += 1
+            return
         self.last_emcy = emcy
         if emcy.error_code != 0:
             # The drive enters FAULT with the EMCY; its DRIVE_STATUS follows and confirms.
