@@ -14,7 +14,7 @@ export PYTHONDONTWRITEBYTECODE := 1
 # ROS 2 discovery stays on this host unless the caller says otherwise (SPEC §9).
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 
-.PHONY: setup demo test test-unit test-vcan bench clean
+.PHONY: setup demo test test-faults test-unit test-vcan bench clean
 
 setup: $(STAMP)
 
@@ -32,8 +32,12 @@ $(STAMP): requirements.txt setup.py package.xml | $(BIN)/python
 demo: setup
 	$(BIN)/tsic-demo
 
-test: setup
+# The fault scenarios' table first (it fails on a scenario that goes wrong), then pytest.
+test: setup test-faults
 	$(BIN)/python -m pytest -q test
+
+test-faults: setup
+	$(BIN)/python -m tsic_ros.tools.fault_table
 
 bench: setup
 	$(BIN)/tsic-bench

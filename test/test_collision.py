@@ -4,7 +4,6 @@ import math
 
 import numpy as np
 import pytest
-from loop_rig import LoopRig
 
 from tsic_ros.control.collision import CollisionDetector, CollisionParams
 from tsic_ros.control.joint_controller import JointController
@@ -113,6 +112,7 @@ def test_tsic_experiment_reflex_reports_each_reaction(capsys):
     """The wall at the node's 1 ms: the peak is the impact's (the same with or without the
     reflex), detected 3 ms after the touch; the reflex ends the pressing, fault included."""
     from tsic_ros.sim.experiment_cli import main
+from tsic_ros.tools.loop_rig import LoopRig
 
     assert main(['reflex', '--json', '--set', 'loop.rate_hz=1000',
                  '--set', 'experiment.jobs=1']) == 0

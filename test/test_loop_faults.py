@@ -3,11 +3,11 @@
 import math
 
 import pytest
-from loop_rig import LoopRig
 
 from tsic_ros.control.collision import CollisionParams
 from tsic_ros.hal.faults import DriveState
 from tsic_ros.plant.params import Scenario
+from tsic_ros.tools.loop_rig import LoopRig
 
 
 @pytest.fixture

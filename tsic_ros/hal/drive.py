@@ -144,6 +144,7 @@ class DriveLink:
         """Last fault code from DRIVE_STATUS or EMCY (0 none)."""
         self.heartbeat: Optional[int] = None
         """Last DRIVE_STATUS heartbeat counter."""
+        self._pending_fault: Optional[int] = None
         self.last_emcy: Optional[codec.Emcy] = None
         """Last EMCY frame of this node (``counters.emcy_frames`` counts them)."""
 
@@ -319,9 +320,22 @@ class DriveLink:
             # Not in the contract (a forged or corrupted frame): counted, never acted on.
             self.counters.invalid += 1
             return
-        if self.heartbeat is not None and status.heartbeat != (self.heartbeat + 1) & 0xFF:
+        in_turn = self.heartbeat is None or status.heartbeat == (self.heartbeat + 1) & 0xFF
+        if not in_turn:
             self.counters.heartbeat_gaps += 1
         self.heartbeat = status.heartbeat
+        if status.state == DriveState.FAULT and self.state != DriveState.FAULT:
+            # A drive enters FAULT with an EMCY; without one, only a second FAULT heartbeat
+            # in turn confirms it (a drive that faulted while off the bus): a random frame
+            # on this id is a valid FAULT one time in ~110, in turn one time in ~28 000.
+            emcy = self.last_emcy
+            confirmed = ((emcy is not None and emcy.fault_code == status.fault_code)
+                         or (in_turn and self._pending_fault == status.fault_code))
+            self._pending_fault = status.fault_code
+            if not confirmed:
+                self._status_age = 0
+                return
+        self._pending_fault = None
         self.state = _state(status.state)
         self.fault_code = status.fault_code
         self._status_age = 0

@@ -1,0 +1,89 @@
+"""The controller's loop and the virtual drive on one in-process python-can bus, lockstep.
+
+No ROS: :class:`~tsic_ros.runtime.control_loop.ControlLoop` over a real
+:class:`~tsic_ros.hal.drive.DriveLink`, the :class:`~tsic_ros.hal.virtual_drive.
+VirtualDrive` answering each frame the link sends (as `tsic-calibrate --virtual` does),
+the cycles run by the caller. The fault table and the loop's tests use it.
+"""
+
+import itertools
+
+from tsic_ros.control.command import trajectory_from_points
+from tsic_ros.control.joint_controller import JointController
+from tsic_ros.control.params import ControllerParams
+from tsic_ros.hal.can_config import CanConfig
+from tsic_ros.hal.device import DeviceEndpoint
+from tsic_ros.hal.drive import DriveLink
+from tsic_ros.hal.encoder import EncoderConfig
+from tsic_ros.hal.virtual_drive import DriveConfig, VirtualDrive
+from tsic_ros.plant.actuator import Actuator
+from tsic_ros.plant.params import PlantParams, Scenario
+from tsic_ros.runtime.control_loop import ControlLoop, Follow, LoopConfig, ResetFault
+
+__all__ = ['TS_S', 'LoopRig']
+
+TS_S = 1e-3
+_channels = itertools.count()
+
+
+class LoopRig:
+    """The controller's loop and the virtual drive on one in-process bus, in lockstep.
+
+    The drive answers each frame the link sends (as `tsic-calibrate --virtual` does); the
+    caller runs the cycles (:meth:`run`), every sample is kept in `samples`.
+
+    :param collision: CollisionParams for the joint controller
+    :param scenario: the plant's environment
+    :param loop: LoopConfig overrides; `drive`: DriveConfig overrides; `encoder`:
+        EncoderConfig overrides; `heartbeat_cycles`: the link's heartbeat supervision
+    """
+
+    def __init__(self, collision=None, scenario=Scenario(), loop=None, drive=None,
+                 encoder=None, heartbeat_cycles=None):
+        channel = f'loop-rig-{next(_channels)}'
+        self.ends = [CanConfig(channel=channel).open() for _ in range(2)]
+        self.plant = Actuator(PlantParams(), scenario, TS_S)
+        self.drive = VirtualDrive(DeviceEndpoint(self.ends[1], 1), self.plant,
+                                  DriveConfig(**(drive or {})))
+        # In this process a reply is there at once: a short wait keeps a silent drive's
+        # cycles short.
+        config = LoopConfig(**{'mode': 'free_run', 'rate_hz': 1.0 / TS_S,
+                               'reply_timeout_s': 0.01, **(loop or {})})
+        self.link = DriveLink(self.ends[0], 1, on_sent=lambda: self.drive.serve_one(0.01),
+                              max_missed_cycles=config.max_missed_cycles,
+                              max_status_age_cycles=heartbeat_cycles)
+        self.samples = []
+        self.logs = []
+        self.loop = ControlLoop(self.link,
+                                JointController(ControllerParams(ts_s=TS_S), collision),
+                                *EncoderConfig(**(encoder or {})).encoders(), config,
+                                publish=self.samples.append,
+                                log=lambda level, text: self.logs.append((level, text)))
+        self.k = 0
+
+    def run(self, seconds):
+        for _ in range(int(round(seconds / TS_S))):
+            self.loop.run_cycle(self.k)
+            self.k += 1
+
+    def move(self, times_s, positions_rad):
+        """A trajectory through the points, from the command in force."""
+        self.loop.submit(Follow(lambda t, current: trajectory_from_points(
+            t, current, times_s, positions_rad)))
+
+    def reset_fault(self):
+        """Ask for a fault reset and run the cycle that answers; (ok, reason)."""
+        ask = ResetFault()
+        self.loop.submit(ask)
+        self.run(TS_S)
+        return ask.ok, ask.reason
+
+    def close(self):
+        for end in self.ends:
+            end.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
