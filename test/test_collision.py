@@ -12,6 +12,7 @@ from tsic_ros.control.trajectory import point_to_point
 from tsic_ros.exceptions import ConfigError
 from tsic_ros.plant.params import PlantParams, Scenario
 from tsic_ros.sim.simulate import simulate
+from tsic_ros.tools.loop_rig import LoopRig
 
 TS = 1e-3
 WALL = Scenario(wall=True, wall_angle_rad=0.3)
@@ -112,7 +113,6 @@ def test_tsic_experiment_reflex_reports_each_reaction(capsys):
     """The wall at the node's 1 ms: the peak is the impact's (the same with or without the
     reflex), detected 3 ms after the touch; the reflex ends the pressing, fault included."""
     from tsic_ros.sim.experiment_cli import main
-from tsic_ros.tools.loop_rig import LoopRig
 
     assert main(['reflex', '--json', '--set', 'loop.rate_hz=1000',
                  '--set', 'experiment.jobs=1']) == 0
