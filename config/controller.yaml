@@ -44,6 +44,26 @@ controller:
       reaction: none
       torque_nm: 2.0
       cycles: 3
+    # Joint limits (control/limits.py), load side. A setpoint or trajectory point outside
+    # [position_min_rad, position_max_rad] is rejected or clipped to the limit (at rest
+    # there), per on_violation; each cycle the command is clamped to them, so the joint
+    # stops at a limit with the impedance still active. Trajectories are checked on
+    # arrival: their quintics' peak |v| and |a| beyond the limits are rejected (either
+    # mode). A setpoint more than setpoint_step_max_rad from the command in force is
+    # rejected (reject) or joined by the shortest quintic within the velocity and
+    # acceleration limits (clip). Live, within the hard_* values; those are fixed at
+    # configure (change them while unconfigured), and bound control.tau_m_max_nm too.
+    limits:
+      position_min_rad: -10.0         # rad
+      position_max_rad: 10.0          # rad
+      on_violation: reject            # reject | clip
+      velocity_max_rad_s: 10.0        # rad/s
+      acceleration_max_rad_s2: 1000.0 # rad/s², trajectories and setpoint joins
+      setpoint_step_max_rad: 0.1      # rad, largest step on ~/setpoint taken at once
+      hard_position_min_rad: -10.0    # rad, lowest position_min_rad
+      hard_position_max_rad: 10.0     # rad, highest position_max_rad
+      hard_velocity_max_rad_s: 10.0   # rad/s, highest velocity_max_rad_s
+      hard_tau_m_max_nm: 0.64         # N·m (motor), highest control.tau_m_max_nm
     control:
       n: 75.8
       jm_kgm2: 3.33e-6

@@ -68,7 +68,7 @@ def test_the_nodes_files_load():
     cfg = load_file(os.path.join(folder, 'controller.yaml'),
                     os.path.join(folder, 'plant.yaml'))
     assert list(cfg.sections) == ['can', 'encoder', 'loop', 'publish', 'collision',
-                                  'control', 'plant', 'scenario', 'drive']
+                                  'limits', 'control', 'plant', 'scenario', 'drive']
     assert list(cfg.scalars) == ['autostart', 'joint_name', 'rate_hz', 'publish_every']
 
 

@@ -7,6 +7,7 @@ import pytest
 
 from tsic_ros.config import load_file, package_share_dir
 from tsic_ros.control.collision import CollisionParams
+from tsic_ros.control.limits import JointLimits
 from tsic_ros.control.params import ControllerParams
 from tsic_ros.exceptions import ConfigError
 from tsic_ros.hal.can_config import CanConfig
@@ -25,7 +26,7 @@ def test_sections_name_the_parameter_objects_in_order():
         ('control', ControllerParams), ('loop', LoopConfig), ('plant', PlantParams),
         ('scenario', Scenario), ('drive', DriveConfig), ('can', CanConfig),
         ('encoder', EncoderConfig), ('publish', PublishConfig),
-        ('collision', CollisionParams)]
+        ('collision', CollisionParams), ('limits', JointLimits)]
     with pytest.raises(TypeError):
         SECTIONS['extra'] = object  # one mapping, not one per caller
 

@@ -7,6 +7,7 @@ reaches the loop: each rejection is a ValueError whose message says what was wro
 import math
 from typing import List, NamedTuple, Sequence
 
+from tsic_ros.control.limits import JointLimits
 from tsic_ros.control.trajectory import Trajectory
 
 __all__ = ['CommandSource', 'JointPoints', 'joint_index', 'joint_points', 'joint_setpoint',
@@ -104,15 +105,40 @@ def trajectory_from_points(t_start_s, current, times_from_start_s, positions_rad
 
 
 class CommandSource:
-    """What the loop samples each period: a setpoint held, or a trajectory in time.
+    """What the loop samples each period: a setpoint held, or a trajectory in time, within
+    the soft position limits.
+
+    Each sample is clamped to [position_min_rad, position_max_rad] (at rest there: velocity
+    and acceleration 0), so a command that would run past stops at the limit. The clamp
+    never makes the command jump: where it is outside already (the joint started there,
+    or the limits were narrowed under it), it stays where it is and may only move back in.
 
     :param position_rad: the setpoint held until something else is given
+    :param limits: :class:`~tsic_ros.control.limits.JointLimits` (default: its defaults)
     """
 
-    def __init__(self, position_rad=0.0):
+    def __init__(self, position_rad=0.0, limits=None):
         self._trajectory = None
         self._setpoint = (position_rad, 0.0, 0.0)
         self.last = self._setpoint
+        self.limits = limits if limits is not None else JointLimits()
+
+    @property
+    def limits(self):
+        """The :class:`~tsic_ros.control.limits.JointLimits` the samples are clamped to."""
+        return self._limits
+
+    @limits.setter
+    def limits(self, limits):
+        self._limits = limits
+        self._bound(self.last[0])
+
+    def _bound(self, position_rad):
+        """The clamp's bounds: the limits, widened to `position_rad` if it is outside."""
+        low, high = self._limits.position_min_rad, self._limits.position_max_rad
+        self._low = min(low, position_rad)
+        self._high = max(high, position_rad)
+        self._outside = self._low < low or self._high > high
 
     def hold(self, position_rad, velocity_rad_s=0.0):
         """Follow a streaming setpoint (held until the next one)."""
@@ -125,8 +151,13 @@ class CommandSource:
 
     def sample(self, t_s):
         """(position rad, velocity rad/s, acceleration rad/s²) at loop time `t_s`."""
-        if self._trajectory is not None:
-            self.last = self._trajectory.sample(t_s)
-        else:
-            self.last = self._setpoint
-        return self.last
+        last = self._trajectory.sample(t_s) if self._trajectory is not None else self._setpoint
+        position = last[0]
+        if position > self._high:
+            last = (self._high, 0.0, 0.0)
+        elif position < self._low:
+            last = (self._low, 0.0, 0.0)
+        elif self._outside:
+            self._bound(position)  # moving back in: the widened bound follows it
+        self.last = last
+        return last

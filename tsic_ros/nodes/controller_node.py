@@ -8,6 +8,14 @@ In `timer` mode the loop never waits on ROS: its samples go through a mailbox to
 publisher thread (:class:`~tsic_ros.nodes.sample_publisher.SamplePublisher`, threaded); in
 `free_run` (lockstep, no deadlines) the loop publishes them itself, so that none is lost.
 The `publish.*` parameters set each topic's rate and may change while active.
+
+What arrives on `~/joint_trajectory` and `~/setpoint` is held to the `limits.*`
+(control/limits.py): outside the position limits it is rejected or clipped, beyond the
+velocity or acceleration limits rejected, each rejection counted (`rejected_inputs`) and
+logged with the limit's name; a setpoint step beyond `limits.setpoint_step_max_rad` is
+judged in the loop, from the command in force (a rejection there is `rejected_commands`).
+The `limits.hard_*` are fixed at configure: the soft limits and `control.tau_m_max_nm`
+cannot be raised beyond them while configured.
 """
 
 import sys
@@ -34,11 +42,15 @@ from tsic_ros.runtime.control_loop import ControlLoop, Follow, Hold, ResetFault,
 
 # This node's parameter sections (runtime.sections builds them; `control.ts_s` is not a
 # parameter: it is the loop's period).
-SECTIONS = ('can', 'encoder', 'loop', 'control', 'publish', 'collision')
+SECTIONS = ('can', 'encoder', 'loop', 'control', 'publish', 'collision', 'limits')
 # How long `~/reset_fault` waits for the loop's answer (it comes within a cycle), s.
 RESET_TIMEOUT_S = 2.0
 # Sections that shape what configure opened: changed only while inactive.
 FIXED_WHILE_ACTIVE = ('loop.', 'can.', 'encoder.')
+# What the limits may be raised to: fixed from configure to cleanup.
+FIXED_WHILE_CONFIGURED = ('limits.hard_',)
+# Clipped inputs are logged at most this often (a setpoint stream clips at its rate), s.
+CLIP_LOG_PERIOD_S = 1.0
 
 
 class ControllerNode(Node):
@@ -61,7 +73,8 @@ class ControllerNode(Node):
             for name in SECTIONS}
         # Bad start-up parameters (an unknown interface, a value its section rejects) are
         # a ConfigError now, not a failed configure later.
-        self._build()
+        self._latest = self._build()
+        """The parameters as they are now (the inputs' limits, /diagnostics)."""
         # What the transitions own: configure opens the bus, the link and the sample
         # publishers, activate the loop; _release() gives all of them back.
         self._transport = None
@@ -72,6 +85,7 @@ class ControllerNode(Node):
         # Why the last configure failed; /diagnostics says ERROR until one succeeds.
         self._configure_error = None
         self.rejected_inputs = 0
+        self.clipped_inputs = 0
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         self._pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
@@ -124,20 +138,25 @@ class ControllerNode(Node):
                 if fixed:
                     raise ConfigError(f'{fixed[0]} cannot change while active; deactivate, '
                                       'change it, then activate')
+            if self._transport is not None:
+                fixed = [n for n in overrides if n.startswith(FIXED_WHILE_CONFIGURED)]
+                if fixed:
+                    raise ConfigError(f'{fixed[0]} is fixed at configure; clean up, change '
+                                      'it, then configure')
         except ConfigError as exc:
             self.get_logger().warn(f'parameter change rejected: {exc}')
             return SetParametersResult(successful=False, reason=str(exc))
         return SetParametersResult(successful=True)
 
     def _apply_parameters(self, parameters):
-        joint = self._build()
+        joint = self._latest = self._build()
         if self._samples is not None:
             self._samples.config = joint.publish  # read once per sample: live
         if all(p.name.startswith('publish.') for p in parameters):
             return
         if self._loop is not None and self._loop.running:
             self._joint = joint
-            self._loop.submit(Retune(joint.control, joint.collision))
+            self._loop.submit(Retune(joint.control, joint.collision, joint.limits))
 
     # -- lifecycle ---------------------------------------------------------------------
 
@@ -192,7 +211,8 @@ class ControllerNode(Node):
                           else None)
         controller = JointController(joint.control, joint.collision)
         self._loop = ControlLoop(self._link, controller, encoder_m, encoder_l, joint.loop,
-                                 self._samples.publish, t0, self._log)
+                                 self._samples.publish, t0, self._log,
+                                 limits=self._latest.limits)
         self._loop.start()
         self.get_logger().info('activated: control loop running')
         return super().on_activate(state)
@@ -258,18 +278,32 @@ class ControllerNode(Node):
         self.rejected_inputs += 1
         self.get_logger().warn(f'{what} rejected: {reason}')
 
+    def _clipped(self, what, count):
+        self.clipped_inputs += count
+        limits = self._latest.limits
+        self.get_logger().warn(
+            f'{what}: {count} position(s) clipped to [{limits.position_min_rad:g}, '
+            f'{limits.position_max_rad:g}] rad (limits.on_violation clip; '
+            f'{self.clipped_inputs} so far)', throttle_duration_sec=CLIP_LOG_PERIOD_S)
+
     def _on_trajectory(self, msg):
+        limits = self._latest.limits
         try:
             points = joint_points(msg.joint_names, self.joint_name, [
                 (messages.stamp_s(p.time_from_start), p.positions, p.velocities,
                  p.accelerations) for p in msg.points])
+            points, clipped = limits.trajectory_points(points)
         except ValueError as exc:
             return self._reject('trajectory', str(exc))
         if self._loop is None or not self._loop.running:
             return self._reject('trajectory', 'the controller is not active')
+        if clipped:
+            self._clipped('trajectory', clipped)
         stamp = messages.stamp_s(msg.header.stamp)
 
         def build(t_now, current):
+            # How it leaves the command in force is known only now, in the loop.
+            limits.check_start(current, points)
             return trajectory_from_points(max(stamp, t_now), current, *points)
 
         self._loop.submit(Follow(build))
@@ -278,10 +312,13 @@ class ControllerNode(Node):
         try:
             position, velocity = joint_setpoint(msg.name, self.joint_name, msg.position,
                                                 msg.velocity)
+            position, velocity, clipped = self._latest.limits.setpoint(position, velocity)
         except ValueError as exc:
             return self._reject('setpoint', str(exc))
         if self._loop is None or not self._loop.running:
             return self._reject('setpoint', 'the controller is not active')
+        if clipped:
+            self._clipped('setpoint', 1)
         self._loop.submit(Hold(position, velocity))
 
     def _on_reset_fault(self, request, response):
@@ -307,9 +344,14 @@ class ControllerNode(Node):
     def _publish_diagnostics(self):
         loop = self._loop
         values = {'lifecycle': 'active' if loop is not None and loop.running else 'inactive',
-                  'rejected_inputs': self.rejected_inputs}
+                  'rejected_inputs': self.rejected_inputs,
+                  'clipped_inputs': self.clipped_inputs}
+        # The torque limit in force: the loop's, once there is one.
+        control = loop.controller.params if loop is not None else self._latest.control
+        values.update(self._latest.limits.summary(control.tau_m_max_nm))
         level, message = DiagnosticStatus.OK, 'ok'
         if loop is not None:
+            values['setpoint_joins'] = loop.setpoint_joins
             cfg = loop.config
             values.update(mode=cfg.mode, rate_hz=cfg.rate_hz, realtime=loop.realtime_status)
             values.update(loop.stats.summary(cfg.period_s))

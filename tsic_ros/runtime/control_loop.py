@@ -19,6 +19,7 @@ from typing import Callable, NamedTuple
 
 from tsic_ros.control.command import CommandSource
 from tsic_ros.control.joint_controller import ControllerState
+from tsic_ros.control.limits import JointLimits
 from tsic_ros.control.params import ControllerParams
 from tsic_ros.exceptions import ConfigError
 from tsic_ros.hal.faults import DriveState, describe_fault
@@ -93,7 +94,8 @@ class Sample(NamedTuple):
 # -- what ROS callbacks hand the loop ----------------------------------------------------
 
 class Hold(NamedTuple):
-    """Hold a streaming setpoint until the next command."""
+    """Hold a streaming setpoint until the next command; a step from the command in force
+    beyond `limits.setpoint_step_max_rad` is joined or rejected (see JointLimits)."""
 
     position_rad: float
     velocity_rad_s: float = 0.0
@@ -111,10 +113,11 @@ class Follow(NamedTuple):
 
 class Retune(NamedTuple):
     """New controller parameters, switched without a bump (see JointController.retune),
-    and the collision reflex's (None: unchanged)."""
+    and the collision reflex's and the joint limits' (None: unchanged)."""
 
     params: ControllerParams
     collision: object = None
+    limits: object = None
 
 
 class ResetFault:
@@ -175,10 +178,12 @@ class ControlLoop:
     :param t0_s: loop time of cycle 0 (the ROS clock at activation), s
     :param log: callable(level, text) for the node's logger
     :param waiter: callable(deadline_s) for timer mode (default: sleep, then spin)
+    :param limits: :class:`~tsic_ros.control.limits.JointLimits` the command is held to
+        (default: its defaults; the attribute `limits`, changed live by :class:`Retune`)
     """
 
     def __init__(self, link, controller, encoder_m, encoder_l, config, publish=None,
-                 t0_s=0.0, log=None, waiter=wait_until):
+                 t0_s=0.0, log=None, waiter=wait_until, limits=None):
         self.link = link
         self.controller = controller
         self.encoder_m = encoder_m
@@ -187,6 +192,9 @@ class ControlLoop:
         self.publish = publish
         self.t0_s = t0_s
         self.stats = LoopStats()
+        self.limits = limits if limits is not None else JointLimits()
+        self.setpoint_joins = 0
+        """Setpoints joined by a quintic (a step beyond limits.setpoint_step_max_rad)."""
         self.fault_reason = ''
         self.realtime_status = 'not applied'
         self._log = log or (lambda level, text: None)
@@ -367,7 +375,8 @@ class ControlLoop:
     def _start_from(self, theta_m, theta_l):
         """Start (or restart after a fault reset) from where the joint is: hold there."""
         self.controller.reset(theta_m, theta_l)
-        self._command = CommandSource(self.controller.rest_command_rad(theta_m, theta_l))
+        self._command = CommandSource(self.controller.rest_command_rad(theta_m, theta_l),
+                                      self.limits)
         self._ratio = self.controller.params.n
         self._e0_rad = theta_m / self._ratio - theta_l
 
@@ -421,6 +430,10 @@ class ControlLoop:
                     self.controller.retune(command.params)
                     if command.collision is not None:
                         self.controller.set_collision(command.collision)
+                    if command.limits is not None:
+                        self.limits = command.limits
+                        if self._command is not None:
+                            self._command.limits = command.limits
                 elif self._command is None:
                     # No feedback yet: nothing to start from; keep it for the next cycle.
                     inbox.appendleft(command)
@@ -435,7 +448,13 @@ class ControlLoop:
 
     def _follow(self, command, t_s):
         if isinstance(command, Hold):
-            self._command.hold(command.position_rad, command.velocity_rad_s)
+            join = self.limits.setpoint_join(t_s, self._command.last, command.position_rad,
+                                             command.velocity_rad_s)
+            if join is None:
+                self._command.hold(command.position_rad, command.velocity_rad_s)
+            else:
+                self._command.follow(join)
+                self.setpoint_joins += 1
         else:
             self._command.follow(command.build(t_s, self._command.last))
         self.controller.clear_reflex()

@@ -15,9 +15,11 @@ file means the same thing to each of them:
 | `encoder`  | :class:`~tsic_ros.hal.encoder.EncoderConfig`        |
 | `publish`  | :class:`~tsic_ros.runtime.publish_config.PublishConfig` |
 | `collision` | :class:`~tsic_ros.control.collision.CollisionParams` |
+| `limits`   | :class:`~tsic_ros.control.limits.JointLimits`       |
 
 The control period is not a parameter of its own where a loop rate is
-given: `control.ts_s` is `1 / loop.rate_hz`, as the controller node runs it.
+given: `control.ts_s` is `1 / loop.rate_hz`, as the controller node runs it. The motor
+torque limit is `control.tau_m_max_nm`, within `limits.hard_tau_m_max_nm`.
 """
 
 import dataclasses
@@ -25,6 +27,7 @@ import math
 import types
 
 from tsic_ros.control.collision import CollisionParams
+from tsic_ros.control.limits import JointLimits
 from tsic_ros.control.params import ControllerParams
 from tsic_ros.exceptions import ConfigError
 from tsic_ros.hal.can_config import CanConfig
@@ -47,6 +50,7 @@ SECTIONS = types.MappingProxyType({
     'encoder': EncoderConfig,
     'publish': PublishConfig,
     'collision': CollisionParams,
+    'limits': JointLimits,
 })
 
 
@@ -65,6 +69,8 @@ class JointParameters:
     :param encoder: the encoders' counts per revolution
     :param publish: each controller topic's rate, in loop cycles
     :param collision: the collision reflex (threshold in N·m, cycles, reaction)
+    :param limits: the joint limits (load rad, rad/s, rad/s²; the hard motor torque limit
+        in N·m, which `control.tau_m_max_nm` must not exceed)
     """
 
     control: ControllerParams = dataclasses.field(default_factory=ControllerParams)
@@ -76,6 +82,7 @@ class JointParameters:
     encoder: EncoderConfig = dataclasses.field(default_factory=EncoderConfig)
     publish: PublishConfig = dataclasses.field(default_factory=PublishConfig)
     collision: CollisionParams = dataclasses.field(default_factory=CollisionParams)
+    limits: JointLimits = dataclasses.field(default_factory=JointLimits)
 
 
 def build_section(name, mapping):
@@ -96,7 +103,8 @@ def joint_parameters(sections, known=()):
     `('experiment',)`) are skipped, anything else is an error.
 
     :raises ConfigError: on an unknown section; naming `section.key` on a bad value; naming
-        `control.ts_s` and `loop.rate_hz` when both are given and disagree.
+        `control.ts_s` and `loop.rate_hz` when both are given and disagree, or
+        `control.tau_m_max_nm` and `limits.hard_tau_m_max_nm` when it exceeds it.
     """
     allowed = (*SECTIONS, *known)
     unknown = [name for name in sections if name not in allowed]
@@ -105,18 +113,21 @@ def joint_parameters(sections, known=()):
                           f'(known: {", ".join(allowed)})')
     loop_values = sections.get('loop') or {}
     loop = build_section('loop', loop_values)
-    control = dict(sections.get('control') or {})
+    control_values = dict(sections.get('control') or {})
     if 'rate_hz' in loop_values:
-        control['ts_s'] = _period_from_rate(control, loop)
+        control_values['ts_s'] = _period_from_rate(control_values, loop)
+    control = build_section('control', control_values)
+    limits = build_section('limits', sections.get('limits'))
+    limits.check_torque(control.tau_m_max_nm)
     return JointParameters(
-        control=build_section('control', control), loop=loop,
+        control=control, loop=loop,
         plant=build_section('plant', sections.get('plant')),
         scenario=build_section('scenario', sections.get('scenario')),
         drive=build_section('drive', sections.get('drive')),
         can=build_section('can', sections.get('can')),
         encoder=build_section('encoder', sections.get('encoder')),
         publish=build_section('publish', sections.get('publish')),
-        collision=build_section('collision', sections.get('collision')))
+        collision=build_section('collision', sections.get('collision')), limits=limits)
 
 
 def _period_from_rate(control, loop):
