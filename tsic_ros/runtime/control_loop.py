@@ -321,6 +321,12 @@ class ControlLoop:
         theta_l = self.encoder_l.to_rad(result.load_counts)
         if self._command is None:
             self._start_from(theta_m, theta_l)
+        reason = self._disagreement(theta_m, theta_l)
+        if reason is not None:
+            self._enter_fault(reason)
+            link.send_torque(0.0, enable=False)
+            self._publish_faulted(t_s, result)
+            return
         p_cmd, v_cmd, a_cmd = self._command.sample(t_s)
         tau = self.controller.step(theta_m, theta_l, p_cmd, v_cmd, a_cmd)
         if self.controller.fault:
@@ -346,7 +352,8 @@ class ControlLoop:
                            math.nan if sensor is None else sensor, state))
 
     def _fault_of(self, result):
-        """Why this cycle's replies are a fault (None: they are not)."""
+        """Why this cycle's replies are a fault, the encoders' agreement aside (None: they
+        are not)."""
         if result.drive_state == DriveState.FAULT:
             return f'drive fault: {describe_fault(result.fault_code)}'
         if not result.feedback_ok:
@@ -357,15 +364,14 @@ class ControlLoop:
         if result.status_stale and self.link.state is not None:
             return (f'drive heartbeat lost: no DRIVE_STATUS for more than '
                     f'{self.config.heartbeat_timeout_cycles} cycles')
-        return self._disagreement(result)
+        return None
 
-    def _disagreement(self, result):
+    def _disagreement(self, theta_m, theta_l):
+        """Why the encoders disagree (None: they do not), angles in rad."""
         limit = self.config.max_encoder_disagreement_rad
         if not limit or self._e0_rad is None:
             return None
-        e = (self.encoder_m.to_rad(result.motor_counts) / self._ratio
-             - self.encoder_l.to_rad(result.load_counts))
-        drift = e - self._e0_rad
+        drift = theta_m / self._ratio - theta_l - self._e0_rad
         if abs(drift) > limit:
             return (f'encoders disagree: θm/n − θl moved {drift:+.4f} rad since the start '
                     f'(max_encoder_disagreement_rad = {limit:g}): a slipping encoder, a '
@@ -401,6 +407,9 @@ class ControlLoop:
         reason = None if result is None else self._fault_of(result)
         if result is None or not result.feedback_ok:
             reason = reason or 'no feedback from the drive'
+        elif reason is None:
+            reason = self._disagreement(self.encoder_m.to_rad(result.motor_counts),
+                                        self.encoder_l.to_rad(result.load_counts))
         if result is not None and result.drive_state == DriveState.FAULT:
             # A real drive leaves FAULT on a fault reset: ask it, the caller asks again.
             self.link.reset_fault()
