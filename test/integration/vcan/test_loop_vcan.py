@@ -281,8 +281,9 @@ def offline_peaks():
 
 
 def hit_the_wall(loop, ate, gate_nm):
-    """Once the joint rests, switch the compensation and approach the wall; returns the
-    approach's start."""
+    """Once the joint rests, switch the compensation and approach the wall; returns when
+    the approach's command left the rest (loop time): a trajectory that reaches the
+    controller after its stamp starts on arrival, once 0.6 s late on the host."""
     previous = loop.sent[-1][0]
     loop.run_for(previous + SETTLED_S - loop.now(), 'the joint to rest')
     loop.switch_ate(ate)
@@ -290,12 +291,26 @@ def hit_the_wall(loop, ate, gate_nm):
     resting = [abs(s['tau_ext_nm']) for s in loop.states if issued <= s['t'] <= done + TS_S]
     assert resting and max(resting) < gate_nm, (
         f'the ATE switch did not land in the rest: |tau_ext| up to {max(resting):.3f} N·m')
-    start = loop.schedule(APPROACH)
-    end = start + CONTACT_WINDOW_S
-    # The probe receives the two topics with a lag of its own, in no fixed order.
-    loop.spin_until(lambda: loop.now() > end and loop.sensor and loop.sensor[-1][0] > end,
-                    'the contact')
-    return start
+    rest_rad = loop.states[-1]['theta_cmd_rad']
+    scan = [len(loop.states)]  # the next state to look at
+    moved = []
+    loop.schedule(APPROACH)
+
+    def contact_seen():
+        states = loop.states
+        while not moved and scan[0] < len(states):
+            state = states[scan[0]]
+            scan[0] += 1
+            if abs(state['theta_cmd_rad'] - rest_rad) > 1e-6:
+                moved.append(state['t'])
+        if not moved:
+            return False
+        end = moved[0] + CONTACT_WINDOW_S
+        # The probe receives the two topics with a lag of its own, in no fixed order.
+        return loop.now() > end and bool(loop.sensor) and loop.sensor[-1][0] > end
+
+    loop.spin_until(contact_seen, 'the contact')
+    return moved[0]
 
 
 def test_contact_force_reduced_by_ate_over_socketcan(loop):
