@@ -31,11 +31,15 @@ def message(kind):
 
 
 def dbc_encode(kind, **signals):
-    return bytes(message(kind).encode(signals, scaling=True, strict=True))
+    """cantools' bytes with the crc signal 0, as the codec leaves it (e2e seals it)."""
+    return bytes(message(kind).encode(dict(signals, crc=0), scaling=True, strict=True))
 
 
 def dbc_decode(kind, data):
-    return message(kind).decode(data, decode_choices=False, scaling=True)
+    """cantools' signals but the crc (the codec does not decode it: e2e checks it)."""
+    signals = message(kind).decode(data, decode_choices=False, scaling=True)
+    del signals['crc']
+    return signals
 
 
 def node_offset(kind):
@@ -77,12 +81,19 @@ def test_dbc_torque_scales_and_limits_are_the_codecs():
     feedback = message(Kind.FEEDBACK)
     motor, load = feedback.get_signal_by_name('motor_pos'), feedback.get_signal_by_name('load_pos')
     assert (motor.length, motor.is_signed, motor.minimum, motor.maximum) == (
-        32, True, codec.MOTOR_POS_MIN, codec.MOTOR_POS_MAX)
+        24, True, codec.MOTOR_POS_MIN, codec.MOTOR_POS_MAX)
     assert (load.length, load.is_signed, load.minimum, load.maximum) == (
         24, True, codec.LOAD_POS_MIN, codec.LOAD_POS_MAX)
     for m in DB.messages:
         for signal in m.signals:
             assert signal.byte_order == 'little_endian', (m.name, signal.name)
+
+
+def test_every_message_ends_with_its_crc_byte():
+    for m in DB.messages:
+        crc = m.get_signal_by_name('crc')
+        assert (crc.start, crc.length, crc.is_signed) == (8 * m.length - 8, 8, False), m.name
+        assert m.signals[-1] is crc, m.name
 
 
 @pytest.mark.parametrize('frame_name, signal, enum', [
@@ -195,13 +206,13 @@ def test_reserved_bits_are_sent_as_zero_and_ignored():
 
 def test_known_vectors_worked_out_by_hand():
     # Independent of both libraries: little-endian two's complement at the DBC bit positions.
-    assert codec.encode_feedback(0x12, -2, -1) == bytes.fromhex('12feffffffffffff')
-    assert codec.encode_feedback(1, 0x01020304, 0x050607) == bytes.fromhex('0104030201070605')
-    assert codec.decode_feedback(bytes.fromhex('0000000080000080')) == (0, -2**31, -2**23)
+    assert codec.encode_feedback(0x12, -2, -1) == bytes.fromhex('12feffffffffff00')
+    assert codec.encode_feedback(1, 0x020304, 0x050607) == bytes.fromhex('0104030207060500')
+    assert codec.decode_feedback(bytes.fromhex('00000080000080ab')) == (0, -2**23, -2**23)
     assert codec.encode_torque_cmd(7, -1e-6, True) == bytes.fromhex('0701ffffffff0000')
     assert codec.encode_torque_sensor(9, 2, 0.01) == bytes.fromhex('0902e80300000000')
     assert codec.encode_emcy(0x8130, 0x11, 1) == bytes.fromhex('3081110100000000')
-    assert codec.encode_sync(200) == b'\xc8'
+    assert codec.encode_sync(200) == b'\xc8\0'
 
 
 @pytest.mark.parametrize('torque, raw', [
@@ -235,7 +246,7 @@ OUT_OF_RANGE = [
     (Kind.SYNC, codec.encode_sync, {'counter': 256}, 'counter'),
     (Kind.SYNC, codec.encode_sync, {'counter': -1}, 'counter'),
     (Kind.FEEDBACK, codec.encode_feedback,
-     {'counter': 0, 'motor_pos': 2**31, 'load_pos': 0}, 'motor_pos'),
+     {'counter': 0, 'motor_pos': 2**23, 'load_pos': 0}, 'motor_pos'),
     (Kind.FEEDBACK, codec.encode_feedback,
      {'counter': 0, 'motor_pos': 0, 'load_pos': -2**23 - 1}, 'load_pos'),
     (Kind.FEEDBACK, codec.encode_feedback,
@@ -258,7 +269,7 @@ def test_out_of_range_raises_frame_error_naming_the_signal(kind, encode, values,
     with pytest.raises(FrameError, match=rf'{kind.name}\.{bad} '):
         encode(**values)
     with pytest.raises(EncodeError):
-        message(kind).encode(values, strict=True)
+        message(kind).encode(dict(values, crc=0), strict=True)
 
 
 @given(counters, st.one_of(

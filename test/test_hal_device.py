@@ -7,7 +7,7 @@ import can
 import pytest
 
 from tsic_ros.exceptions import ConfigError, FrameError, TransportError
-from tsic_ros.hal import codec
+from tsic_ros.hal import codec, e2e
 from tsic_ros.hal.device import DeviceEndpoint
 from tsic_ros.hal.faults import DriveState, EmcyCode, ErrorRegister, FaultCode
 from tsic_ros.hal.transport import CanTransport
@@ -37,11 +37,12 @@ def dev(buses):
 
 
 def sync(peer, counter):
-    peer.send(codec.SYNC_ID, codec.encode_sync(counter))
+    peer.send(codec.SYNC_ID, e2e.protect(codec.SYNC_ID, codec.encode_sync(counter)))
 
 
 def command(peer, counter, torque=0.0, enable=True, node=NODE):
-    peer.send(codec.torque_cmd_id(node), codec.encode_torque_cmd(counter, torque, enable))
+    fid = codec.torque_cmd_id(node)
+    peer.send(fid, e2e.protect(fid, codec.encode_torque_cmd(counter, torque, enable)))
 
 
 def test_sync_and_command_events(dev, buses):
@@ -87,7 +88,8 @@ def test_noise_is_counted_not_raised(dev, buses):
                          is_extended_id=False))
     raw.send(can.Message(arbitration_id=codec.SYNC_ID, data=bytes(0), is_extended_id=False))
     command(peer, 0, node=NODE + 1)                         # another joint's command
-    peer.send(codec.feedback_id(NODE), codec.encode_feedback(0, 0, 0))  # another device
+    peer.send(codec.feedback_id(NODE),  # another device
+              e2e.protect(codec.feedback_id(NODE), codec.encode_feedback(0, 0, 0)))
     sync(peer, 3)
     assert dev.recv(1.0) == codec.Sync(3)
     counters = dev.transport.counters
@@ -97,11 +99,11 @@ def test_noise_is_counted_not_raised(dev, buses):
 
 def test_replies_reach_the_controller_side(dev, buses):
     peer = buses[1]
-    assert dev.send_feedback(7, -2**31, 2**23 - 1)
+    assert dev.send_feedback(7, -2**23, 2**23 - 1)
     assert dev.send_torque_sensor(7, 12.5, status=0)
     frames = peer.drain()
     assert [f.arbitration_id for f in frames] == [0x189, 0x289]
-    assert codec.decode_feedback(frames[0].data) == (7, -2**31, 2**23 - 1)
+    assert codec.decode_feedback(frames[0].data) == (7, -2**23, 2**23 - 1)
     assert codec.decode_torque_sensor(frames[1].data)[:2] == (7, 0)
     assert (dev.counters.feedback_sent, dev.counters.sensor_sent) == (1, 1)
 

@@ -14,7 +14,7 @@ import can
 import pytest
 
 from tsic_ros.exceptions import ConfigError, FrameError, TransportError
-from tsic_ros.hal import codec
+from tsic_ros.hal import codec, e2e
 from tsic_ros.hal.device import DeviceEndpoint
 from tsic_ros.hal.drive import CycleResult, DriveLink
 from tsic_ros.hal.faults import DriveState, EmcyCode, FaultCode
@@ -54,7 +54,12 @@ def answer(dev, counter, motor=10, load=-20, torque=0.5, status=0):
     dev.send_torque_sensor(counter, torque, status)
 
 
-def raw_send(raw, arbitration_id, data):
+def raw_send(raw, arbitration_id, data, seal=True):
+    """Send one frame from a bare python-can bus; a contract frame of the right length is
+    sealed with its CRC as a real device does (``seal=False``: sent as it is)."""
+    found = codec.identify(arbitration_id)
+    if seal and found is not None and len(data) == codec.DLC[found[0]]:
+        data = e2e.protect(arbitration_id, data)
     raw.send(can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False))
 
 
@@ -143,6 +148,21 @@ def test_only_stale_replies_mean_a_missed_cycle(link, dev):
     result = link.collect(0.01)
     assert not result.feedback_ok and result.sensor_torque_nm is None
     assert (result.missed_cycles, link.counters.stale, link.counters.feedback_missed) == (1, 2, 1)
+    assert result.stale_cycles == 1
+
+
+def test_a_drive_repeating_an_old_counter_shows_as_stale_cycles(link, dev):
+    streak = []
+    for _ in range(3):
+        link.send_sync()
+        answer(dev, 200)  # stuck on one SYNC
+        streak.append(link.collect(0.01).stale_cycles)
+    link.send_sync()
+    streak.append(link.collect(0.0).stale_cycles)  # nothing at all: silent, not stale
+    link.send_sync()
+    answer(dev, link.counter)
+    streak.append(link.collect(1.0).stale_cycles)
+    assert streak == [1, 2, 3, 0, 0]
 
 
 def test_duplicate_replies_are_counted_the_first_wins(buses, dev):
@@ -178,6 +198,63 @@ def test_unknown_ids_and_bad_dlc_are_counted_not_raised(link, dev, buses):
     assert (counters.unknown_id, counters.bad_dlc) == (1, 3)
     assert link.counters.foreign == 2
     assert link.state is None and link.last_emcy is None
+
+
+def test_frames_failing_their_crc_are_counted_and_not_believed(link, dev, buses):
+    raw = buses[2]
+    link.send_sync()
+    # Well-formed frames of this node's ids, unsealed (crc 0) or sealed for another id.
+    raw_send(raw, codec.feedback_id(NODE), codec.encode_feedback(0, 99, 99), seal=False)
+    raw_send(raw, codec.emcy_id(NODE), e2e.protect(
+        codec.emcy_id(NODE + 1), codec.encode_emcy(0x2310, 0x03, FaultCode.OVERCURRENT)),
+        seal=False)
+    raw_send(raw, codec.drive_status_id(NODE), codec.encode_drive_status(2, 2, 0), seal=False)
+    sealed_feedback = bytearray(e2e.protect(codec.feedback_id(NODE),
+                                            codec.encode_feedback(0, 98, 98)))
+    sealed_feedback[3] ^= 0x10  # one bit flipped after sealing
+    raw_send(raw, codec.feedback_id(NODE), bytes(sealed_feedback), seal=False)
+    answer(dev, 0, motor=42)
+    result = link.collect(1.0)
+    assert result.motor_counts == 42
+    assert link.counters.crc_errors == 4
+    assert link.state is None and link.fault_code == 0 and link.last_emcy is None
+    assert link.counters.stale == link.counters.duplicate == 0
+
+
+def cycle(link, dev, motor, load=0):
+    link.send_sync()
+    answer(dev, link.counter, motor=motor, load=load)
+    return link.collect(1.0)
+
+
+def test_the_24_bit_motor_register_is_unwrapped_into_turns(link, dev):
+    top = codec.MOTOR_POS_MAX
+    # Up across the register's end and back down across it again.
+    readings = [top - 1000, top, codec.MOTOR_POS_MIN + 500, codec.MOTOR_POS_MIN + 100, top - 200]
+    counts = [cycle(link, dev, raw).motor_counts for raw in readings]
+    assert counts == [top - 1000, top, top + 501, top + 101, top - 200]
+    assert link.counters.implausible == 0
+
+
+def test_an_implausible_encoder_step_is_not_believed_but_the_next_is(buses, dev):
+    link = DriveLink(buses[0], NODE, max_missed_cycles=3, max_step_counts=(1000, 100))
+    assert cycle(link, dev, 0).motor_counts == 0
+    assert cycle(link, dev, 1000, 100).motor_counts == 1000  # at the limit: believed
+    glitch = cycle(link, dev, 50_000, 100)                    # the motor jumps
+    assert not glitch.feedback_ok and glitch.missed_cycles == 1
+    assert link.counters.implausible == 1
+    # Measured from the glitch: a real jump (a slipped encoder) is believed one cycle on,
+    # and left to the loop's encoder agreement check.
+    assert cycle(link, dev, 50_500, 150).motor_counts == 50_500
+    assert not cycle(link, dev, 50_500, 400).feedback_ok      # the load jumps
+    assert link.counters.implausible == 2
+    # After missed cycles each step may be as many cycles' worth.
+    link.send_sync()
+    link.collect(0.0)
+    link.send_sync()
+    link.collect(0.0)
+    assert cycle(link, dev, 53_400, 400).motor_counts == 53_400  # 2900 ≤ 3·1000
+    assert link.counters.implausible == 2
 
 
 def test_timeout_after_max_missed_cycles_and_recovery(link, dev):
@@ -397,6 +474,8 @@ def test_two_joints_share_one_bus(channel):
 @pytest.mark.parametrize('kwargs', [
     {'node_id': 0}, {'node_id': 32}, {'node_id': 1, 'max_missed_cycles': 0},
     {'node_id': 1, 'max_missed_cycles': 2.5}, {'node_id': 1, 'max_status_age_cycles': 0},
+    {'node_id': 1, 'max_step_counts': (0, 5)}, {'node_id': 1, 'max_step_counts': (5, 1.5)},
+    {'node_id': 1, 'max_step_counts': (1 << 23, 5)},
 ])
 def test_invalid_configuration_raises_config_error(buses, kwargs):
     with pytest.raises(ConfigError):

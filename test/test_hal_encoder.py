@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 
 from tsic_ros.exceptions import ConfigError
 from tsic_ros.hal import codec
-from tsic_ros.hal.encoder import Encoder
+from tsic_ros.hal.encoder import Encoder, EncoderConfig
 
 resolutions = st.integers(1, 1 << 24)
 
@@ -50,3 +50,18 @@ def test_quantisation_is_to_the_nearest_count(counts_per_rev, angle):
 def test_invalid_configuration_raises_config_error(kwargs):
     with pytest.raises(ConfigError):
         Encoder(**kwargs)
+
+
+def test_the_believable_step_is_the_fastest_speed_over_one_period():
+    config = EncoderConfig()  # 65536 and 2²⁰ counts per rev, 50 rad/s
+    motor, load = config.max_step_counts(1e-3, 75.8)
+    assert motor == math.ceil(50.0 * 1e-3 / (2 * math.pi) * 75.8 * 65536)  # 39 537
+    assert load == math.ceil(50.0 * 1e-3 / (2 * math.pi) * 2**20)           # 8 345
+    assert EncoderConfig(max_speed_rad_s=0.0).max_step_counts(1e-3, 75.8) is None
+    assert EncoderConfig(max_speed_rad_s=1e-6).max_step_counts(1e-3, 75.8) == (1, 1)
+
+
+def test_a_step_the_24_bit_register_cannot_tell_from_a_wrap_is_refused_by_name():
+    # 1000 rad/s at 10 Hz is 79 M motor counts a cycle; the register tells up to 8.4 M.
+    with pytest.raises(ConfigError, match=r'encoder\.max_speed_rad_s: 1000 rad/s .* 10 Hz'):
+        EncoderConfig(max_speed_rad_s=1000.0).max_step_counts(0.1, 75.8)

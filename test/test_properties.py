@@ -62,7 +62,8 @@ WIRE = {
 }
 SCALES = {Kind.TORQUE_SENSOR: codec.SENSOR_TORQUE_SCALE, Kind.TORQUE_CMD: codec.CMD_TORQUE_SCALE}
 # Bytes that carry a signal: the rest are reserved, sent as 0 and ignored on reception.
-USED_BYTES = {Kind.SYNC: 1, Kind.FEEDBACK: 8, Kind.TORQUE_SENSOR: 6, Kind.TORQUE_CMD: 6,
+# Bytes the signals use; the last byte of each frame is its crc, which e2e seals.
+USED_BYTES = {Kind.SYNC: 1, Kind.FEEDBACK: 7, Kind.TORQUE_SENSOR: 6, Kind.TORQUE_CMD: 6,
               Kind.DRIVE_STATUS: 3, Kind.EMCY: 4}
 
 kinds = st.sampled_from(list(Kind))

@@ -11,13 +11,13 @@ import uuid
 import pytest
 
 from tsic_ros.exceptions import ConfigError
-from tsic_ros.hal import codec
+from tsic_ros.hal import codec, e2e
 from tsic_ros.hal.codec import Kind
 from tsic_ros.hal.device import DeviceEndpoint
 from tsic_ros.hal.drive import DriveLink
 from tsic_ros.hal.faults import DriveState, EmcyCode, ErrorRegister, FaultCode
 from tsic_ros.hal.transport import CanTransport
-from tsic_ros.hal.virtual_drive import DriveConfig, InjectConfig, VirtualDrive, _int32
+from tsic_ros.hal.virtual_drive import DriveConfig, InjectConfig, VirtualDrive
 from tsic_ros.plant.actuator import Actuator
 from tsic_ros.plant.params import PlantParams, Scenario
 from tsic_ros.validation import build_dataclass
@@ -44,13 +44,15 @@ class Bench:
     def sync(self):
         """SYNC with the next counter; every frame it brought back (arbitration id, data)."""
         self.counter = (self.counter + 1) & 0xFF
-        self.peer.send(codec.SYNC_ID, codec.encode_sync(self.counter))
+        sync = e2e.protect(codec.SYNC_ID, codec.encode_sync(self.counter))
+        self.peer.send(codec.SYNC_ID, sync)
         self.drive.serve_pending()
         return self.frames()
 
     def command(self, torque=0.0, enable=True, fault_reset=False):
-        self.peer.send(codec.torque_cmd_id(NODE), codec.encode_torque_cmd(
-            self.counter, torque, enable, fault_reset))
+        fid = codec.torque_cmd_id(NODE)
+        self.peer.send(fid, e2e.protect(fid, codec.encode_torque_cmd(
+            self.counter, torque, enable, fault_reset)))
         self.drive.serve_pending()
         return self.frames()
 
@@ -217,9 +219,22 @@ def test_encoder_slip_grows_the_motor_counts_against_the_plant(bench_factory):
     assert bench.drive.injected.slip_periods == 11
 
 
-def test_a_slipped_register_wraps_as_int32():
-    assert _int32(2**31 - 1) == 2**31 - 1 and _int32(2**31) == -2**31
-    assert _int32(-2**31 - 5) == 2**31 - 5 and _int32(-7) == -7
+def test_a_slipped_register_wraps_and_the_link_counts_the_turns(bench_factory):
+    bench = bench_factory()
+    link = DriveLink(bench.peer, NODE, on_sent=bench.drive.serve_pending)
+
+    def motor_offset():
+        link.send_sync()
+        result = link.collect(1.0)
+        link.send_torque(0.0, enable=True)
+        return result.motor_counts - bench.actuator.motor_counts()
+
+    assert motor_offset() == 0
+    # 10⁷ counts of slip: beyond the 24-bit register's 2²³, so it wrapped on the wire.
+    bench.drive.inject = InjectConfig(mode='encoder_slip', slip_counts=100_000)
+    offsets = [motor_offset() for _ in range(100)]
+    assert offsets == [100_000 * k for k in range(1, 101)]
+    assert bench.drive.slip_offset_counts == 10**7 - 2**24  # the register's view
 
 
 def test_emcy_injection_faults_once_with_the_code(bench_factory):
@@ -344,7 +359,8 @@ def test_garbage_frames_are_counted_by_the_controller_which_keeps_its_cycles(ben
     assert answered == 100
     counters = {**link.counters.as_dict(), **link.transport.counters.as_dict()}
     noise = sum(counters[name] for name in ('unknown_id', 'bad_dlc', 'stale', 'foreign',
-                                            'duplicate', 'status_frames', 'emcy_frames'))
+                                            'duplicate', 'status_frames', 'emcy_frames',
+                                            'crc_errors'))
     # All but the last cycle's garbage (still queued) was read and counted.
     assert noise >= 4 * 99
 

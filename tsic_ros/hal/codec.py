@@ -14,6 +14,10 @@ Rules shared by all encoders, as in the DBC: a value outside its signal's [min, 
 silently); integer signals take integers only; torques are rounded to the nearest quantum
 (Python ``round``, ties to even, the same as cantools). Reserved bits are sent as 0 and
 ignored on reception. Decoders raise FrameError when the length (DLC) is wrong.
+
+The last byte of every frame is its ``crc`` signal: encoders leave it 0, and
+:mod:`tsic_ros.hal.e2e` seals the packed frame and checks a received one (the endpoints do
+both), as AUTOSAR's E2E protection works on a PDU after packing. Decoders ignore it.
 """
 
 import numbers
@@ -47,7 +51,10 @@ SENSOR_TORQUE_MIN_NM = -21474.83648
 SENSOR_TORQUE_MAX_NM = 21474.83647
 CMD_TORQUE_MIN_NM = -2147.483648
 CMD_TORQUE_MAX_NM = 2147.483647
-MOTOR_POS_MIN, MOTOR_POS_MAX = -(1 << 31), (1 << 31) - 1
+MOTOR_POS_MIN, MOTOR_POS_MAX = -(1 << 23), (1 << 23) - 1
+"""FEEDBACK ``motor_pos``: a 24-bit register that wraps (the link unwraps it, multi-turn)."""
+MOTOR_POS_SPAN = MOTOR_POS_MAX - MOTOR_POS_MIN + 1
+"""Counts after which the motor register wraps (2²⁴); a step of half of it is ambiguous."""
 LOAD_POS_MIN, LOAD_POS_MAX = -(1 << 23), (1 << 23) - 1
 DRIVE_STATE_MAX = 2
 
@@ -69,7 +76,7 @@ class Kind(IntEnum):
 
 
 DLC = MappingProxyType({
-    Kind.SYNC: 1, Kind.FEEDBACK: 8, Kind.TORQUE_SENSOR: 8,
+    Kind.SYNC: 2, Kind.FEEDBACK: 8, Kind.TORQUE_SENSOR: 8,
     Kind.TORQUE_CMD: 8, Kind.DRIVE_STATUS: 8, Kind.EMCY: 8,
 })
 """Data length of every message, bytes."""
@@ -221,10 +228,11 @@ class Emcy(NamedTuple):
 
 # --- layouts -------------------------------------------------------------------------------
 # Little-endian; 'x' pad bytes are the reserved bits (packed as 0, skipped on unpacking).
-# struct has no 24-bit integer, so load_pos travels as its low 16 bits ('H') and its signed
-# high byte ('b'): struct's own range checks then reject exactly what int24 cannot hold.
-_SYNC = struct.Struct('<B')
-_FEEDBACK = struct.Struct('<BiHb')
+# struct has no 24-bit integer, so motor_pos and load_pos travel as their low 16 bits ('H')
+# and their signed high byte ('b'): struct's own range checks then reject exactly what
+# int24 cannot hold. The last pad byte of every layout is the crc (e2e fills it).
+_SYNC = struct.Struct('<Bx')
+_FEEDBACK = struct.Struct('<BHbHbx')
 _TORQUE_SENSOR = struct.Struct('<BBi2x')
 _TORQUE_CMD = struct.Struct('<BBi2x')
 _DRIVE_STATUS = struct.Struct('<BBB5x')
@@ -299,7 +307,7 @@ def _dlc_error(message: str, data: object) -> FrameError:
 # --- encoders ------------------------------------------------------------------------------
 
 def encode_sync(counter: int) -> bytes:
-    """SYNC data (1 byte).
+    """SYNC data (2 bytes, crc 0).
 
     :param counter: rolling cycle counter 0..255.
     :raises FrameError: for a value out of range.
@@ -311,22 +319,23 @@ def encode_sync(counter: int) -> bytes:
 
 
 def encode_feedback(counter: int, motor_pos: int, load_pos: int) -> bytes:
-    """FEEDBACK data (8 bytes).
+    """FEEDBACK data (8 bytes, crc 0).
 
     :param counter: counter of the SYNC answered, 0..255.
-    :param motor_pos: motor encoder, counts (int32).
+    :param motor_pos: motor encoder, counts (int24: the register wraps, the sender wraps it).
     :param load_pos: load encoder, counts (int24).
     :raises FrameError: for a value out of range.
     """
     try:
-        return _FEEDBACK_PACK(counter, motor_pos, load_pos & 0xFFFF, load_pos >> 16)
+        return _FEEDBACK_PACK(counter, motor_pos & 0xFFFF, motor_pos >> 16,
+                              load_pos & 0xFFFF, load_pos >> 16)
     except _ENCODE_ERRORS:
         raise _encode_error(
             'FEEDBACK', counter=counter, motor_pos=motor_pos, load_pos=load_pos) from None
 
 
 def encode_torque_sensor(counter: int, status: int, torque: float) -> bytes:
-    """TORQUE_SENSOR data (8 bytes).
+    """TORQUE_SENSOR data (8 bytes, crc 0).
 
     :param counter: counter of the SYNC answered, 0..255.
     :param status: 0 ok, nonzero fault (see faults.SensorStatus).
@@ -343,7 +352,7 @@ def encode_torque_sensor(counter: int, status: int, torque: float) -> bytes:
 
 def encode_torque_cmd(counter: int, torque: float, enable: bool,
                       fault_reset: bool = False) -> bytes:
-    """TORQUE_CMD data (8 bytes).
+    """TORQUE_CMD data (8 bytes, crc 0).
 
     :param counter: counter of the SYNC the command belongs to, 0..255.
     :param torque: motor-side torque command, Nm; rounded to 1e-6 Nm.
@@ -361,7 +370,7 @@ def encode_torque_cmd(counter: int, torque: float, enable: bool,
 
 
 def encode_drive_status(state: int, fault_code: int, heartbeat: int) -> bytes:
-    """DRIVE_STATUS data (8 bytes).
+    """DRIVE_STATUS data (8 bytes, crc 0).
 
     :param state: 0 disabled, 1 enabled, 2 fault (see faults.DriveState).
     :param fault_code: drive fault code 0..255 (see faults.FaultCode).
@@ -378,7 +387,7 @@ def encode_drive_status(state: int, fault_code: int, heartbeat: int) -> bytes:
 
 
 def encode_emcy(error_code: int, error_register: int, fault_code: int) -> bytes:
-    """EMCY data (8 bytes).
+    """EMCY data (8 bytes, crc 0).
 
     :param error_code: CANopen-style error code 0..0xFFFF (see faults.EmcyCode).
     :param error_register: CANopen error register bits 0..255 (see faults.ErrorRegister).
@@ -395,7 +404,7 @@ def encode_emcy(error_code: int, error_register: int, fault_code: int) -> bytes:
 # --- decoders ------------------------------------------------------------------------------
 
 def decode_sync(data: Data) -> Sync:
-    """Decode SYNC data. :raises FrameError: if the length is not 1."""
+    """Decode SYNC data. :raises FrameError: if the length is not 2."""
     try:
         return Sync(*_SYNC_UNPACK(data))
     except (struct.error, TypeError):
@@ -405,10 +414,10 @@ def decode_sync(data: Data) -> Sync:
 def decode_feedback(data: Data) -> Feedback:
     """Decode FEEDBACK data (counts). :raises FrameError: if the length is not 8."""
     try:
-        counter, motor_pos, load_low, load_high = _FEEDBACK_UNPACK(data)
+        counter, motor_low, motor_high, load_low, load_high = _FEEDBACK_UNPACK(data)
     except (struct.error, TypeError):
         raise _dlc_error('FEEDBACK', data) from None
-    return Feedback(counter, motor_pos, (load_high << 16) | load_low)
+    return Feedback(counter, (motor_high << 16) | motor_low, (load_high << 16) | load_low)
 
 
 def decode_torque_sensor(data: Data) -> TorqueSensor:

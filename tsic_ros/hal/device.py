@@ -4,7 +4,9 @@ The endpoint turns received frames into events (:class:`~tsic_ros.hal.codec.Sync
 :class:`~tsic_ros.hal.codec.TorqueCmd`, dispatch on ``type(event)``) and sends the
 replies. The drive's behaviour (state machine, command watchdog, physics) belongs to the
 caller; this is only the bus end, as robust as the controller's: unknown ids, wrong
-lengths, foreign and stale frames are counted and ignored, and send failures are counted.
+lengths, frames that fail their end-to-end CRC (:mod:`~tsic_ros.hal.e2e`), foreign and
+stale frames are counted and ignored, and send failures are counted. Every frame sent is
+sealed with its CRC.
 
 A TORQUE_CMD whose counter is not that of the last SYNC received is stale and dropped
 (counted) — except a command that disables, which always gets through, so that a late
@@ -15,7 +17,7 @@ import time
 from typing import Dict, List, Optional, Union
 
 from tsic_ros.exceptions import FrameError, TransportError
-from tsic_ros.hal import codec
+from tsic_ros.hal import codec, e2e
 from tsic_ros.hal.codec import Kind
 from tsic_ros.hal.faults import EMCY_FOR_FAULT, FaultCode
 from tsic_ros.hal.transport import CanTransport, Counters, Frame
@@ -27,7 +29,8 @@ class DeviceCounters(Counters):
     """Protocol-level counters of a :class:`DeviceEndpoint` (bus-level ones: transport)."""
 
     __slots__ = ('syncs', 'commands', 'stale_commands', 'foreign', 'feedback_sent',
-                 'sensor_sent', 'status_sent', 'emcy_sent', 'send_failures', 'recv_errors')
+                 'sensor_sent', 'status_sent', 'emcy_sent', 'send_failures', 'recv_errors',
+                 'crc_errors')
 
 
 
@@ -47,6 +50,7 @@ class DeviceEndpoint:
         self.last_sync_counter: Optional[int] = None
         """Counter of the last SYNC received (None before the first)."""
         self._ids = dict(codec.node_table(node_id))
+        self._dlc = {fid: codec.DLC[kind] for fid, kind in self._ids.items()}
         self._feedback_id = codec.feedback_id(node_id)
         self._sensor_id = codec.torque_sensor_id(node_id)
         self._status_id = codec.drive_status_id(node_id)
@@ -175,21 +179,30 @@ class DeviceEndpoint:
     # --- internals -------------------------------------------------------------------------
 
     def _send(self, arbitration_id: int, data: bytes) -> bool:
-        if self.transport.try_send(arbitration_id, data):
+        if self.transport.try_send(arbitration_id, e2e.protect(arbitration_id, data)):
             return True
         self.counters.send_failures += 1
         return False
 
     def _handle(self, frame: Frame) -> Optional[Event]:
-        kind = self._ids.get(frame.arbitration_id)
+        fid = frame.arbitration_id
+        kind = self._ids.get(fid)
+        data = frame.data
+        if kind is Kind.SYNC or kind is Kind.TORQUE_CMD:
+            if len(data) != self._dlc[fid]:
+                self.transport.counters.bad_dlc += 1
+                return None
+            if not e2e.valid(fid, data):
+                self.counters.crc_errors += 1  # forged, corrupted or misrouted: not obeyed
+                return None
         try:
             if kind is Kind.SYNC:
-                sync = codec.decode_sync(frame.data)
+                sync = codec.decode_sync(data)
                 self.last_sync_counter = sync.counter
                 self.counters.syncs += 1
                 return sync
             if kind is Kind.TORQUE_CMD:
-                command = codec.decode_torque_cmd(frame.data)
+                command = codec.decode_torque_cmd(data)
                 last = self.last_sync_counter
                 if last is not None and command.counter != last and command.enable:
                     self.counters.stale_commands += 1

@@ -8,17 +8,21 @@ One control cycle (SPEC §5)::
     link.send_torque(tau_nm, enable=True)
 
 Inside the loop nothing here raises for what the bus does: unknown ids, wrong lengths,
-stale or duplicate replies, send and receive failures are counted and ignored, and a
-missing reply shows in the result (``missed_cycles`` / ``timed_out``). What still raises
+frames that fail their end-to-end CRC (:mod:`~tsic_ros.hal.e2e`), stale or duplicate
+replies, encoder steps no joint makes in one cycle, send and receive failures are counted
+and ignored, and a missing reply shows in the result (``missed_cycles`` / ``timed_out``).
+
+The motor encoder travels as a 24-bit register that wraps: the link counts its turns from
+the steps between cycles, so ``motor_counts`` is multi-turn. What still raises
 is a programming error: a closed transport (TransportError) or a torque that cannot be
 encoded (FrameError: NaN or beyond the signal range; saturate before sending).
 """
 
 import time
-from typing import Callable, Dict, NamedTuple, Optional, Union
+from typing import Callable, Dict, NamedTuple, Optional, Tuple, Union
 
 from tsic_ros.exceptions import ConfigError, FrameError, TransportError
-from tsic_ros.hal import codec
+from tsic_ros.hal import codec, e2e
 from tsic_ros.hal.codec import Kind
 from tsic_ros.hal.faults import EMCY_FOR_FAULT, DriveState, FaultCode
 from tsic_ros.hal.transport import CanTransport, Counters, Frame
@@ -26,7 +30,10 @@ from tsic_ros.hal.transport import CanTransport, Counters, Frame
 _STATES = frozenset(int(state) for state in DriveState)
 _FAULTS = frozenset(int(code) for code in FaultCode)
 # Every SYNC payload precomputed: the loop's SYNC costs no encoding at all.
-_SYNC_DATA = tuple(codec.encode_sync(counter) for counter in range(256))
+_SYNC_DATA = tuple(e2e.protect(codec.SYNC_ID, codec.encode_sync(counter))
+                   for counter in range(256))
+_MOTOR_SPAN = codec.MOTOR_POS_SPAN
+_MOTOR_HALF = codec.MOTOR_POS_SPAN // 2
 
 
 class CycleResult(NamedTuple):
@@ -35,7 +42,7 @@ class CycleResult(NamedTuple):
     counter: int
     """The SYNC counter of this cycle."""
     motor_counts: Optional[int]
-    """Motor encoder, counts; None if FEEDBACK did not arrive in time."""
+    """Motor encoder, counts, multi-turn; None if FEEDBACK did not arrive in time."""
     load_counts: Optional[int]
     """Load encoder, counts; None if FEEDBACK did not arrive in time."""
     sensor_torque_nm: Optional[float]
@@ -52,6 +59,9 @@ class CycleResult(NamedTuple):
     """Last fault code seen in DRIVE_STATUS or EMCY (0 none)."""
     status_stale: bool
     """No DRIVE_STATUS for more than max_status_age_cycles (False when not supervised)."""
+    stale_cycles: int = 0
+    """Consecutive cycles, this one included, whose only FEEDBACK carried another counter
+    (a drive answering late, or repeating an old SYNC); 0 once a current one came."""
 
     @property
     def feedback_ok(self) -> bool:
@@ -69,7 +79,7 @@ class LinkCounters(Counters):
 
     __slots__ = ('cycles', 'feedback_missed', 'sensor_missed', 'stale', 'duplicate',
                  'foreign', 'status_frames', 'heartbeat_gaps', 'emcy_frames', 'timeouts',
-                 'send_failures', 'recv_errors', 'invalid')
+                 'send_failures', 'recv_errors', 'invalid', 'crc_errors', 'implausible')
 
 
 
@@ -115,17 +125,31 @@ class DriveLink:
     :param on_sent: called (no arguments) after every frame this link sends: the drive end
         of an in-process bus (``VirtualDrive.serve_pending``) answers there, in this
         thread, so a lockstep cycle needs no hand-off to another thread. None on a real bus.
+    :param max_step_counts: ``(motor, load)``: the largest step of each encoder, counts per
+        cycle, that is believed (``EncoderConfig.max_step_counts``); a FEEDBACK beyond it
+        counts as ``implausible`` and as a missed reply, and the next step is measured from
+        it, so that a real jump (a slipping encoder) is believed one cycle later and left
+        to the loop's encoder agreement check. None: not checked.
     :raises ConfigError: for an invalid node id or limits.
     """
 
     def __init__(self, transport: CanTransport, node_id: int, *, max_missed_cycles: int = 3,
                  expect_sensor: bool = True,
                  max_status_age_cycles: Optional[int] = None,
-                 on_sent: Optional[Callable[[], object]] = None) -> None:
+                 on_sent: Optional[Callable[[], object]] = None,
+                 max_step_counts: Optional[Tuple[int, int]] = None) -> None:
         codec.check_node_id(node_id)
         _check_count('max_missed_cycles', max_missed_cycles)
         if max_status_age_cycles is not None:
             _check_count('max_status_age_cycles', max_status_age_cycles)
+        if max_step_counts is not None:
+            _check_count('max_step_counts[0] (motor)', max_step_counts[0])
+            _check_count('max_step_counts[1] (load)', max_step_counts[1])
+            if max_step_counts[0] >= _MOTOR_HALF:
+                raise ConfigError(
+                    f'max_step_counts[0] (motor): {max_step_counts[0]} counts a cycle cannot '
+                    f'be told from a wrap of the 24-bit register (< {_MOTOR_HALF})')
+        self._max_step = max_step_counts
         self.transport = transport
         self.node_id = node_id
         self.counters = LinkCounters()
@@ -134,6 +158,7 @@ class DriveLink:
         self._max_status_age = max_status_age_cycles
         self._on_sent = on_sent
         self._ids = dict(codec.node_table(node_id))  # plain dict: the fastest lookup
+        self._dlc = {fid: codec.DLC[kind] for fid, kind in self._ids.items()}
         self._cmd_id = codec.torque_cmd_id(node_id)
         self._counter = 0xFF  # so that the first SYNC carries 0
         self._missed = 0
@@ -145,6 +170,11 @@ class DriveLink:
         self.heartbeat: Optional[int] = None
         """Last DRIVE_STATUS heartbeat counter."""
         self._pending_fault: Optional[int] = None
+        self._motor_raw: Optional[int] = None  # last FEEDBACK's register values
+        self._load_raw = 0
+        self._motor = 0  # multi-turn motor counts of that FEEDBACK
+        self._since_feedback = 0  # cycles since that FEEDBACK
+        self._stale_cycles = 0
         self.last_emcy: Optional[codec.Emcy] = None
         """Last EMCY frame of this node (``counters.emcy_frames`` counts them)."""
 
@@ -200,6 +230,7 @@ class DriveLink:
         recv = self.transport.recv
         expect_sensor = self._expect_sensor
         feedback = sensor = None
+        stale_feedback = False
         deadline = time.monotonic() + timeout_s
         remaining = timeout_s
         while True:
@@ -216,6 +247,7 @@ class DriveLink:
             if reply is not None:
                 if reply.counter != counter:
                     counters.stale += 1
+                    stale_feedback = stale_feedback or type(reply) is codec.Feedback
                 elif type(reply) is codec.Feedback:
                     if feedback is None:
                         feedback = reply
@@ -228,7 +260,7 @@ class DriveLink:
                 if feedback is not None and (sensor is not None or not expect_sensor):
                     break
             remaining = deadline - time.monotonic()
-        return self._finish(counter, feedback, sensor)
+        return self._finish(counter, feedback, sensor, stale_feedback)
 
     def poll(self) -> None:
         """Read every frame already received without waiting (between cycles, when idle).
@@ -263,7 +295,7 @@ class DriveLink:
         :raises TransportError: only if the transport is closed.
         """
         data = codec.encode_torque_cmd(self._counter, torque_nm, enable, fault_reset)
-        return self._send(self._cmd_id, data)
+        return self._send(self._cmd_id, e2e.protect(self._cmd_id, data))
 
     def disable(self) -> bool:
         """Send a zero-torque, disabling TORQUE_CMD (deactivate / safe stop)."""
@@ -286,6 +318,7 @@ class DriveLink:
     # --- internals -------------------------------------------------------------------------
 
     def _send(self, arbitration_id: int, data: bytes) -> bool:
+        """Send a sealed frame (e2e.protect)."""
         if self.transport.try_send(arbitration_id, data):
             if self._on_sent is not None:
                 self._on_sent()
@@ -295,16 +328,25 @@ class DriveLink:
 
     def _handle(self, frame: Frame) -> Optional[Union[codec.Feedback, codec.TorqueSensor]]:
         """Process one frame; return it decoded if it is a FEEDBACK / TORQUE_SENSOR reply."""
-        kind = self._ids.get(frame.arbitration_id)
+        fid = frame.arbitration_id
+        kind = self._ids.get(fid)
+        data = frame.data
+        if kind is not None:
+            if len(data) != self._dlc[fid]:
+                self.transport.counters.bad_dlc += 1
+                return None
+            if not e2e.valid(fid, data):
+                self.counters.crc_errors += 1  # forged, corrupted or misrouted: not believed
+                return None
         try:
             if kind is Kind.FEEDBACK:
-                return codec.decode_feedback(frame.data)
+                return codec.decode_feedback(data)
             if kind is Kind.TORQUE_SENSOR:
-                return codec.decode_torque_sensor(frame.data)
+                return codec.decode_torque_sensor(data)
             if kind is Kind.DRIVE_STATUS:
-                self._on_status(codec.decode_drive_status(frame.data))
+                self._on_status(codec.decode_drive_status(data))
             elif kind is Kind.EMCY:
-                self._on_emcy(codec.decode_emcy(frame.data))
+                self._on_emcy(codec.decode_emcy(data))
             elif kind is None and codec.identify(frame.arbitration_id) is None:
                 self.transport.counters.unknown_id += 1
             else:
@@ -352,18 +394,22 @@ class DriveLink:
             self.fault_code = emcy.fault_code
 
     def _finish(self, counter: int, feedback: Optional[codec.Feedback],
-                sensor: Optional[codec.TorqueSensor]) -> CycleResult:
+                sensor: Optional[codec.TorqueSensor], stale_feedback: bool) -> CycleResult:
         counters = self.counters
         counters.cycles += 1
+        self._since_feedback += 1
+        if feedback is not None and not self._believe(feedback):
+            feedback = None
         if feedback is None:
+            self._stale_cycles = self._stale_cycles + 1 if stale_feedback else 0
             counters.feedback_missed += 1
             self._missed += 1
             if self._missed == self._max_missed:
                 counters.timeouts += 1
             motor = load = None
         else:
-            self._missed = 0
-            motor, load = feedback.motor_pos, feedback.load_pos
+            self._missed = self._stale_cycles = 0
+            motor, load = self._motor, feedback.load_pos
         if sensor is None:
             if self._expect_sensor:
                 counters.sensor_missed += 1
@@ -377,4 +423,29 @@ class DriveLink:
             stale = self._status_age > self._max_status_age
         return CycleResult(counter, motor, load, sensor_torque, sensor_status, self._missed,
                            self._missed >= self._max_missed, self.state, self.fault_code,
-                           stale)
+                           stale, self._stale_cycles)
+
+    def _believe(self, feedback: codec.Feedback) -> bool:
+        """Count the motor's turns; False for a step no joint makes (counted, not believed).
+
+        Each step is measured from the last FEEDBACK received, believed or not, and may be
+        as many cycles' worth as have passed since it.
+        """
+        raw, load = feedback.motor_pos, feedback.load_pos
+        last = self._motor_raw
+        if last is None:
+            self._motor_raw, self._load_raw, self._motor = raw, load, raw
+            self._since_feedback = 0
+            return True
+        step = (raw - last + _MOTOR_HALF) % _MOTOR_SPAN - _MOTOR_HALF  # the shortest way
+        load_step = load - self._load_raw
+        cycles = self._since_feedback
+        self._motor_raw, self._load_raw = raw, load
+        self._motor += step
+        self._since_feedback = 0
+        limits = self._max_step
+        if limits is not None and (abs(step) > limits[0] * cycles
+                                   or abs(load_step) > limits[1] * cycles):
+            self.counters.implausible += 1
+            return False
+        return True

@@ -9,6 +9,7 @@ import math
 from typing import Union
 
 from tsic_ros.exceptions import ConfigError
+from tsic_ros.hal.codec import MOTOR_POS_SPAN
 from tsic_ros.validation import check_ranges, ranged
 
 TAU = 2.0 * math.pi
@@ -79,12 +80,37 @@ class EncoderConfig:
     counts_per_rev_l: int = ranged(1048576, 16, _MAX_COUNTS, 'load encoder counts per rev')
     direction_m: int = ranged(1, -1, 1, 'motor encoder sense, +1 or -1')
     direction_l: int = ranged(1, -1, 1, 'load encoder sense, +1 or -1')
+    # A joint cannot move faster than this, pushed or not: a step beyond it in one cycle is
+    # a glitch or a forged frame (issue 11 item 7), and the link does not believe it.
+    max_speed_rad_s: float = ranged(
+        50.0, 0.0, 10_000.0, 'fastest believable load speed, rad/s: an encoder step beyond '
+        'it in one cycle is not believed (0: not checked)')
 
     def __post_init__(self):
         check_ranges(self)
         for name in ('direction_m', 'direction_l'):
             if getattr(self, name) not in (1, -1):
                 raise ConfigError(f'{name}: {getattr(self, name)!r} is not +1 or -1')
+
+    def max_step_counts(self, period_s, n):
+        """(motor, load) largest believable step per cycle, counts; None when not checked.
+
+        :param period_s: control period, s.
+        :param n: gear ratio (motor turns per load turn).
+        :raises ConfigError: when the motor's step could not be told from a wrap of its
+            24-bit register on the bus (``encoder.max_speed_rad_s`` too high for the rate).
+        """
+        if not self.max_speed_rad_s:
+            return None
+        turns_l = self.max_speed_rad_s * period_s / (2.0 * math.pi)
+        motor = max(1, math.ceil(turns_l * abs(n) * self.counts_per_rev_m))
+        load = max(1, math.ceil(turns_l * self.counts_per_rev_l))
+        if motor >= MOTOR_POS_SPAN // 2:
+            raise ConfigError(
+                f'encoder.max_speed_rad_s: {self.max_speed_rad_s:g} rad/s is {motor} motor '
+                f'counts a cycle at {1.0 / period_s:g} Hz, more than the 24-bit register can '
+                f'tell from a wrap ({MOTOR_POS_SPAN // 2 - 1})')
+        return motor, load
 
     def encoders(self):
         """(motor, load) :class:`Encoder` pair."""

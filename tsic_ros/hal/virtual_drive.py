@@ -27,8 +27,6 @@ __all__ = ['INJECT_MODES', 'DriveConfig', 'InjectConfig', 'InjectCounters', 'Vir
 
 INJECT_MODES = ('none', 'encoder_slip', 'emcy', 'silent', 'garbage')
 
-_INT32 = 1 << 32
-_INT32_MIN = -(1 << 31)
 
 
 def _require_int(instance, names):
@@ -39,9 +37,9 @@ def _require_int(instance, names):
             raise ConfigError(f'{name} must be an integer, got {value!r}')
 
 
-def _int32(value):
-    """`value` as a 32-bit position register holds it: wrapped into int32 (counts)."""
-    return (value - _INT32_MIN) % _INT32 + _INT32_MIN
+def _motor_register(value):
+    """`value` as the drive's 24-bit motor position register holds it: wrapped (counts)."""
+    return (value - codec.MOTOR_POS_MIN) % codec.MOTOR_POS_SPAN + codec.MOTOR_POS_MIN
 
 
 @dataclasses.dataclass(frozen=True)
@@ -210,15 +208,12 @@ class VirtualDrive:
         if mode == 'silent':
             self.injected.silent_periods += 1
         else:
-            motor = act.motor_counts()
             if mode == 'encoder_slip':
-                self._slip = _int32(self._slip + inject.slip_counts)
+                self._slip = _motor_register(self._slip + inject.slip_counts)
                 self.injected.slip_periods += 1
-            if self._slip:
-                # A slipped encoder's register wraps; the codec would refuse beyond int32.
-                motor = _int32(motor + self._slip)
             ep = self.endpoint
-            ep.send_feedback(counter, motor, act.load_counts())
+            ep.send_feedback(counter, _motor_register(act.motor_counts() + self._slip),
+                             act.load_counts())
             ep.send_torque_sensor(counter, act.sensor_torque_nm())
             if self.periods % cfg.heartbeat_every == 0:
                 ep.send_status(int(self.state), int(self.fault_code))

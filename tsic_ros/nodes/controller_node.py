@@ -34,7 +34,6 @@ from tsic_ros.console import one_line, run_cli
 from tsic_ros.control.command import joint_points, joint_setpoint, trajectory_from_points
 from tsic_ros.control.joint_controller import STRUCTURAL, JointController
 from tsic_ros.exceptions import ConfigError, TsicError
-from tsic_ros.hal.drive import DriveLink
 from tsic_ros.nodes import messages, ros_params
 from tsic_ros.nodes.sample_publisher import SamplePublisher, publisher_priority
 from tsic_ros.runtime import sections
@@ -171,12 +170,7 @@ class ControllerNode(Node):
         try:
             joint = self._joint = self._build()
             self._transport = joint.can.open()
-            self._link = DriveLink(self._transport, joint.can.node_id,
-                                   max_missed_cycles=joint.loop.max_missed_cycles,
-                                   expect_sensor=joint.loop.expect_sensor,
-                                   max_status_age_cycles=(
-                                       joint.loop.heartbeat_timeout_cycles or None),
-                                   on_sent=self._drive_peer)
+            self._link = joint.drive_link(self._transport, on_sent=self._drive_peer)
             self._samples = SamplePublisher(self, self.joint_name, joint.control.n,
                                             joint.publish)
         except TsicError as exc:

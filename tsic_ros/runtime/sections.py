@@ -31,6 +31,7 @@ from tsic_ros.control.limits import JointLimits
 from tsic_ros.control.params import ControllerParams
 from tsic_ros.exceptions import ConfigError
 from tsic_ros.hal.can_config import CanConfig
+from tsic_ros.hal.drive import DriveLink
 from tsic_ros.hal.encoder import EncoderConfig
 from tsic_ros.hal.virtual_drive import DriveConfig
 from tsic_ros.plant.params import PlantParams, Scenario
@@ -84,6 +85,25 @@ class JointParameters:
     collision: CollisionParams = dataclasses.field(default_factory=CollisionParams)
     limits: JointLimits = dataclasses.field(default_factory=JointLimits)
 
+    def drive_link(self, transport, *, supervise_heartbeat=True, on_sent=None):
+        """The controller's :class:`~tsic_ros.hal.drive.DriveLink` to this joint's drive.
+
+        Node id, missed-reply and heartbeat limits (`loop.*`) and the believable encoder
+        steps (`encoder.max_speed_rad_s` at `loop.rate_hz`) come from these parameters.
+
+        :param transport: the open bus (`can.open()`).
+        :param supervise_heartbeat: watch DRIVE_STATUS (`loop.heartbeat_timeout_cycles`).
+        :param on_sent: the in-process drive's answer hook (see DriveLink), None on a bus.
+        :raises ConfigError: as DriveLink.
+        """
+        loop = self.loop
+        heartbeat = loop.heartbeat_timeout_cycles if supervise_heartbeat else 0
+        return DriveLink(
+            transport, self.can.node_id, max_missed_cycles=loop.max_missed_cycles,
+            expect_sensor=loop.expect_sensor, max_status_age_cycles=heartbeat or None,
+            on_sent=on_sent,
+            max_step_counts=self.encoder.max_step_counts(loop.period_s, self.control.n))
+
 
 def build_section(name, mapping):
     """The parameter object of section `name` from {key: value} (None: the defaults).
@@ -119,13 +139,15 @@ def joint_parameters(sections, known=()):
     control = build_section('control', control_values)
     limits = build_section('limits', sections.get('limits'))
     limits.check_torque(control.tau_m_max_nm)
+    encoder = build_section('encoder', sections.get('encoder'))
+    encoder.max_step_counts(loop.period_s, control.n)  # refused here, not at configure
     return JointParameters(
         control=control, loop=loop,
         plant=build_section('plant', sections.get('plant')),
         scenario=build_section('scenario', sections.get('scenario')),
         drive=build_section('drive', sections.get('drive')),
         can=build_section('can', sections.get('can')),
-        encoder=build_section('encoder', sections.get('encoder')),
+        encoder=encoder,
         publish=build_section('publish', sections.get('publish')),
         collision=build_section('collision', sections.get('collision')), limits=limits)
 

@@ -330,7 +330,7 @@ class ServedLoop:
                  inline_drive=True):
         from tsic_ros.hal.device import DeviceEndpoint
         from tsic_ros.hal.drive import DriveLink
-        from tsic_ros.hal.encoder import Encoder
+        from tsic_ros.hal.encoder import Encoder, EncoderConfig
         from tsic_ros.hal.transport import CanTransport
         from tsic_ros.hal.virtual_drive import DriveConfig, VirtualDrive
         from tsic_ros.runtime.control_loop import ControlLoop, Follow, LoopConfig
@@ -341,11 +341,13 @@ class ServedLoop:
         pp = PlantParams()
         self.drive = VirtualDrive(DeviceEndpoint(self._transports[1], node_id),
                                   Actuator(pp, scenario(), period_s), DriveConfig())
+        params = controller_params(period_s)
         self.link = DriveLink(self._transports[0], node_id,
                               max_missed_cycles=config.max_missed_cycles,
                               expect_sensor=config.expect_sensor,
-                              on_sent=self.drive.serve_pending if inline_drive else None)
-        self.loop = ControlLoop(self.link, JointController(controller_params(period_s)),
+                              on_sent=self.drive.serve_pending if inline_drive else None,
+                              max_step_counts=EncoderConfig().max_step_counts(period_s, params.n))
+        self.loop = ControlLoop(self.link, JointController(params),
                                 Encoder(pp.counts_per_rev_m), Encoder(pp.counts_per_rev_l),
                                 config, publish, 0.0)
         self.loop.submit(Follow(lambda t_now, current: _Offset(t_now)))

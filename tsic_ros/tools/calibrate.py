@@ -17,7 +17,6 @@ import numpy as np
 from tsic_ros.config import apply_overrides, load_file, package_share_dir
 from tsic_ros.console import ArgumentParser, run_cli
 from tsic_ros.hal.device import DeviceEndpoint
-from tsic_ros.hal.drive import DriveLink
 from tsic_ros.hal.virtual_drive import VirtualDrive
 from tsic_ros.plant.actuator import Actuator
 from tsic_ros.runtime.sections import SECTIONS, joint_parameters
@@ -251,10 +250,8 @@ def _main(argv):
     transport = None
     try:
         transport = joint.can.open()
-        link = DriveLink(transport, joint.can.node_id,
-                         max_missed_cycles=joint.loop.max_missed_cycles,
-                         expect_sensor=joint.loop.expect_sensor,
-                         on_sent=rig.serve_sent if rig else None)
+        link = joint.drive_link(transport, supervise_heartbeat=False,
+                                on_sent=rig.serve_sent if rig else None)
         progress = _Progress(not args.quiet)
         try:
             report = calibrate(link, joint, plan, progress)
