@@ -7,7 +7,12 @@ import can
 import pytest
 
 from tsic_ros.exceptions import CanError, TransportError
-from tsic_ros.hal.transport import CanTransport, Frame
+from tsic_ros.hal.transport import (CAN_ERR_BUSERROR, CAN_ERR_BUSOFF, CAN_ERR_CRTL,
+                                    CAN_ERR_CRTL_ACTIVE, CAN_ERR_CRTL_RX_OVERFLOW,
+                                    CAN_ERR_CRTL_RX_PASSIVE, CAN_ERR_CRTL_RX_WARNING,
+                                    CAN_ERR_CRTL_TX_PASSIVE, CAN_ERR_CRTL_TX_WARNING,
+                                    CAN_ERR_PROT, CAN_ERR_RESTARTED, BusState, CanTransport,
+                                    Frame, bus_state_of, error_frame)
 
 
 @pytest.fixture
@@ -172,4 +177,73 @@ def test_counters_snapshot_lists_every_counter(pair):
     a.send(0x080, b'\x00')
     snapshot = a.counters.as_dict()
     assert snapshot == {'tx': 1, 'rx': 0, 'tx_errors': 0, 'rx_errors': 0, 'error_frames': 0,
-                        'unknown_id': 0, 'bad_dlc': 0}
+                        'unknown_id': 0, 'bad_dlc': 0, 'error_warning': 0,
+                        'error_passive': 0, 'bus_off': 0, 'bus_state': 'ERROR_ACTIVE',
+                        'tx_error_counter': 0, 'rx_error_counter': 0}
+
+
+# -- the bus state, from error frames a peer sends as SocketCAN would report them ---------
+
+def _states(transport, raw, *messages):
+    """Send each error frame from the peer, then a data frame; the state after each."""
+    seen = []
+    for message in messages:
+        raw.send(message)
+        raw.send(can.Message(arbitration_id=0x555, is_extended_id=False, data=b'\x01'))
+        assert transport.recv(1.0).arbitration_id == 0x555  # the error frame is not handed up
+        seen.append(transport.bus_state)
+    return seen
+
+
+def test_the_bus_state_follows_warning_passive_bus_off_and_the_restart(pair, raw):
+    _, b = pair
+    assert b.bus_state == BusState.ERROR_ACTIVE
+    seen = _states(b, raw,
+                   error_frame(CAN_ERR_CRTL, CAN_ERR_CRTL_TX_WARNING, tx_errors=96),
+                   error_frame(CAN_ERR_CRTL, CAN_ERR_CRTL_TX_PASSIVE, tx_errors=128),
+                   error_frame(CAN_ERR_BUSOFF),
+                   error_frame(CAN_ERR_RESTARTED),
+                   error_frame(CAN_ERR_CRTL, CAN_ERR_CRTL_RX_PASSIVE, rx_errors=130),
+                   error_frame(CAN_ERR_CRTL, CAN_ERR_CRTL_RX_WARNING, rx_errors=100),
+                   error_frame(CAN_ERR_CRTL, CAN_ERR_CRTL_ACTIVE, rx_errors=20))
+    assert seen == [BusState.ERROR_WARNING, BusState.ERROR_PASSIVE, BusState.BUS_OFF,
+                    BusState.ERROR_ACTIVE, BusState.ERROR_PASSIVE, BusState.ERROR_WARNING,
+                    BusState.ERROR_ACTIVE]
+    c = b.counters
+    # Entries into a worse state are counted (passive → warning is no entry into warning).
+    assert (c.error_frames, c.error_warning, c.error_passive, c.bus_off) == (7, 1, 2, 1)
+    assert (c.tx_error_counter, c.rx_error_counter) == (0, 20)  # the last CAN_ERR_CNT
+    assert c.as_dict()['bus_state'] == 'ERROR_ACTIVE' and c.rx == 7
+
+
+def test_error_frames_that_report_no_state_leave_it(pair, raw):
+    _, b = pair
+    seen = _states(b, raw,
+                   error_frame(CAN_ERR_CRTL, CAN_ERR_CRTL_TX_PASSIVE),
+                   error_frame(CAN_ERR_PROT | CAN_ERR_BUSERROR),  # a bit error: no state
+                   error_frame(CAN_ERR_CRTL, CAN_ERR_CRTL_RX_OVERFLOW),  # overflow only
+                   # An error frame as python-can builds one by default: an extended id.
+                   can.Message(is_error_frame=True, arbitration_id=CAN_ERR_BUSERROR,
+                               data=bytes(8)))
+    assert seen == [BusState.ERROR_PASSIVE] * 4
+    assert b.counters.error_frames == 4 and b.counters.unknown_id == 0
+
+
+def test_the_state_an_error_frame_reports():
+    """linux/can/error.h: bus-off in the id; the CRTL state flags in data[1], the worse of
+    the two directions; a restart is error-active; bits above the class are ignored."""
+    crtl = bytes([0, CAN_ERR_CRTL_TX_PASSIVE | CAN_ERR_CRTL_RX_WARNING]) + bytes(6)
+    assert bus_state_of(CAN_ERR_CRTL, crtl) == BusState.ERROR_PASSIVE
+    assert bus_state_of(CAN_ERR_CRTL | 0x20000000, crtl) == BusState.ERROR_PASSIVE
+    assert bus_state_of(CAN_ERR_BUSOFF | CAN_ERR_RESTARTED, bytes(8)) == BusState.BUS_OFF
+    assert bus_state_of(CAN_ERR_CRTL, b'') is None  # too short to say
+    assert bus_state_of(CAN_ERR_RESTARTED, b'') == BusState.ERROR_ACTIVE
+    assert bus_state_of(CAN_ERR_CRTL, bytes([0, CAN_ERR_CRTL_ACTIVE])) == \
+        BusState.ERROR_ACTIVE
+
+
+def test_error_frame_builds_what_socketcan_hands_up():
+    message = error_frame(CAN_ERR_CRTL, CAN_ERR_CRTL_TX_PASSIVE, tx_errors=128, rx_errors=3)
+    assert message.is_error_frame and not message.is_extended_id
+    assert message.arbitration_id == CAN_ERR_CRTL | 0x200  # CAN_ERR_CNT: counters valid
+    assert list(message.data) == [0, CAN_ERR_CRTL_TX_PASSIVE, 0, 0, 0, 0, 128, 3]
