@@ -21,6 +21,7 @@ controller:
       max_missed_cycles: 10   # a silent drive → zero torque and fault after this many
       heartbeat_timeout_cycles: 500   # no DRIVE_STATUS for this many cycles → fault (0: off)
       max_encoder_disagreement_rad: 0.05  # |θm/n − θl| drifting beyond → fault (0: off)
+      max_overrun_cycles: 500 # timer: cycles in a row past their deadline → fault (0: off)
       publish_every: 1
       expect_sensor: true
       realtime: true          # SCHED_FIFO + mlockall where the OS allows it

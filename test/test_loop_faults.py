@@ -5,8 +5,13 @@ import math
 import pytest
 
 from tsic_ros.control.collision import CollisionParams
+from tsic_ros.control.limits import JointLimits
 from tsic_ros.hal.faults import DriveState
+from tsic_ros.hal.transport import (CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_CRTL_ACTIVE,
+                                    CAN_ERR_CRTL_RX_PASSIVE, CAN_ERR_CRTL_RX_WARNING,
+                                    CAN_ERR_CRTL_TX_WARNING, CAN_ERR_RESTARTED, error_frame)
 from tsic_ros.plant.params import Scenario
+from tsic_ros.runtime.control_loop import ResetFault
 from tsic_ros.tools.loop_rig import LoopRig
 
 
@@ -79,3 +84,180 @@ def test_reset_when_not_faulted_says_so(rigs):
     rig = rigs()
     rig.run(0.05)
     assert rig.reset_fault() == (True, 'not faulted')
+
+
+# -- the CAN bus: error-passive and bus-off (error frames from a peer, as SocketCAN) ------
+
+def test_bus_off_faults_at_once_and_the_reset_waits_for_the_restart(rigs):
+    rig = rigs()
+    rig.run(0.02)
+    rig.move([1.0], [0.3])
+    rig.run(0.2)
+    assert not rig.loop.faulted
+    cycles = len(rig.samples)
+    rig.send_from_peer(error_frame(CAN_ERR_BUSOFF))
+    rig.run(0.01)
+    assert rig.loop.faulted and 'CAN bus-off' in rig.loop.fault_reason
+    assert rig.loop.fault_reason.count(rig.ends[0].name) == 1  # names the bus
+    faulted = _after_fault(rig)
+    assert rig.samples[cycles] is faulted[0]  # the very next cycle: no sample unflagged
+    assert all(s.tau_m_nm == 0.0 for s in faulted) and rig.loop.tau_m_nm == 0.0
+    assert rig.drive.state == DriveState.DISABLED
+    assert rig.link.diagnostics()['bus_state'] == 'BUS_OFF'
+    ok, reason = rig.reset_fault()
+    assert not ok and 'the cause persists' in reason and 'bus-off' in reason
+    rig.send_from_peer(error_frame(CAN_ERR_RESTARTED))  # ip link … restart / restart-ms
+    rig.run(0.01)
+    ok, reason = rig.reset_fault()
+    assert ok and 'bus-off' in reason and not rig.loop.faulted
+    rig.run(0.1)
+    assert rig.drive.state == DriveState.ENABLED and not rig.samples[-1].state.fault
+
+
+def test_error_passive_faults_and_warning_is_only_a_diagnostic(rigs):
+    rig = rigs()
+    rig.run(0.05)
+    rig.send_from_peer(error_frame(CAN_ERR_CRTL, CAN_ERR_CRTL_TX_WARNING, tx_errors=96))
+    rig.run(0.1)
+    assert not rig.loop.faulted  # a noisy bus, repaired by CAN's retransmission
+    values = rig.link.diagnostics()
+    assert values['bus_state'] == 'ERROR_WARNING' and values['error_warning'] == 1
+    assert values['tx_error_counter'] == 96
+    rig.send_from_peer(error_frame(CAN_ERR_CRTL, CAN_ERR_CRTL_RX_PASSIVE, rx_errors=128))
+    rig.run(0.01)
+    assert rig.loop.faulted and 'CAN error-passive' in rig.loop.fault_reason
+    assert all(s.tau_m_nm == 0.0 for s in _after_fault(rig))
+    ok, reason = rig.reset_fault()
+    assert not ok and 'error-passive' in reason
+    # Back below 128: error-warning (kernels that never report error-active again say
+    # only this), which is not a fault: the reset is accepted.
+    rig.send_from_peer(error_frame(CAN_ERR_CRTL, CAN_ERR_CRTL_RX_WARNING, rx_errors=100))
+    rig.run(0.01)
+    ok, reason = rig.reset_fault()
+    assert ok and 'error-passive' in reason
+    rig.send_from_peer(error_frame(CAN_ERR_CRTL, CAN_ERR_CRTL_ACTIVE))
+    rig.run(0.05)
+    assert not rig.loop.faulted and rig.link.diagnostics()['bus_state'] == 'ERROR_ACTIVE'
+
+
+# -- the measured position beyond the hard limits -----------------------------------------
+
+_NARROW = JointLimits(position_min_rad=-0.3, position_max_rad=0.3,
+                      hard_position_min_rad=-0.3, hard_position_max_rad=0.3)
+
+
+def test_a_joint_found_beyond_its_hard_limits_is_not_started_and_is_still_seen(rigs):
+    rig = rigs(limits=_NARROW, scenario=Scenario(theta_l0_rad=0.35))
+    rig.run(0.05)
+    assert rig.loop.faulted and 'beyond the hard limits' in rig.loop.fault_reason
+    assert 'limits.hard_position_max_rad' in rig.loop.fault_reason
+    assert len(rig.samples) == 50 and all(s.state.fault and s.tau_m_nm == 0.0
+                                          for s in rig.samples)
+    assert abs(rig.samples[-1].theta_l_rad - 0.35) < 1e-3  # where it is, for the operator
+    assert rig.drive.state != DriveState.ENABLED
+    ok, reason = rig.reset_fault()
+    assert not ok and 'beyond the hard limits' in reason
+    # Moved back inside by hand (drive disabled): both sides, the gear as it was.
+    rig.plant.theta_m_rad -= 0.1 * rig.plant.params.n
+    rig.plant.theta_l_rad -= 0.1
+    rig.run(0.01)
+    ok, reason = rig.reset_fault()
+    assert ok and 'beyond the hard limits' in reason
+    rig.run(0.2)
+    assert not rig.loop.faulted and rig.drive.state == DriveState.ENABLED
+    assert abs(rig.samples[-1].theta_cmd_rad - 0.25) < 2e-3  # holds where it was put
+
+
+def test_a_joint_pushed_beyond_its_hard_limit_faults_on_the_first_cycle_beyond(rigs):
+    """A push stronger than the motor (|τ| > n·τmax = 48.5 N·m at the load) carries the
+    link past +0.3 rad against an end stop at 0.35 (it bounces there): the first sample
+    beyond is the first one flagged, and so is every one beyond."""
+    rig = rigs(limits=_NARROW)
+    rig.run(0.05)
+    rig.plant.scenario = Scenario(user_torque_nm=-80.0, wall=True, wall_angle_rad=0.35)
+    rig.run(0.3)
+    assert rig.loop.faulted and 'beyond the hard limits' in rig.loop.fault_reason
+    beyond = [s for s in rig.samples if s.theta_l_rad > 0.3]
+    assert beyond and all(s.state.fault and s.tau_m_nm == 0.0 for s in beyond)
+    first = rig.samples.index(beyond[0])
+    assert not any(s.state.fault for s in rig.samples[:first])  # faulted there, not before
+    # A lighter push holds it at the end stop, beyond the limit, the drive off.
+    rig.plant.scenario = Scenario(user_torque_nm=-2.0, wall=True, wall_angle_rad=0.35)
+    rig.run(0.2)
+    assert rig.plant.theta_l_rad > 0.3
+    ok, reason = rig.reset_fault()
+    assert not ok and 'beyond the hard limits' in reason
+
+
+# -- a loop overrun streak in timer mode (an injected clock: no sleeps, no real time) ----
+
+class FakeClock:
+    """The loop's clock: its waiter jumps to each deadline, a cycle's cost is added."""
+
+    def __init__(self):
+        self.now_s = 100.0
+
+    def __call__(self):
+        return self.now_s
+
+    def wait_until(self, deadline_s):
+        self.now_s = max(self.now_s, deadline_s)
+
+
+def _costed(rig, clock, cost_periods, at_sample=None):
+    """Each published sample adds cost_periods(n) periods to the clock (n: its index);
+    at_sample(n) runs too (a ROS callback handing the loop something)."""
+    period = rig.loop.config.period_s
+
+    def publish(sample):
+        n = len(rig.samples)
+        rig.samples.append(sample)
+        clock.now_s += cost_periods(n) * period
+        if at_sample is not None:
+            at_sample(n)
+    rig.loop.publish = publish
+
+
+def test_an_overrun_streak_faults_and_the_reset_waits_for_it_to_end(rigs):
+    clock = FakeClock()
+    rig = rigs(loop={'mode': 'timer', 'realtime': False, 'max_overrun_cycles': 5},
+               clock=clock, waiter=clock.wait_until)
+    # A cycle that costs more than a period always overruns; a cheap one right after may
+    # overrun once (it starts late), never twice. Cycles 20-22: a streak of 3 or 4, short
+    # of 5; from 28 on: the fifth in a row, cycle 32, faults.
+    slow = set(range(20, 23)) | set(range(28, 41))
+    asks = {35: ResetFault(), 50: ResetFault()}
+    reasons = {}
+
+    def at_sample(n):
+        reasons[n] = rig.loop.fault_reason
+        if n in asks:
+            rig.loop.submit(asks[n])
+    _costed(rig, clock, lambda n: 2.5 if n in slow else 0.05, at_sample)
+    rig.loop.run(60)
+    first_fault = next(i for i, s in enumerate(rig.samples) if s.state.fault)
+    assert first_fault == 33  # faulted after cycle 32 (its torque was out already)
+    assert reasons[32] == ''
+    assert reasons[33].startswith('loop overrun: 5 cycles in a row ended past their '
+                                  'deadline (loop.max_overrun_cycles = 5)')
+    # Refused while the cycles still overrun (cycle 35 did) ...
+    assert asks[35].done.is_set() and not asks[35].ok
+    assert 'the cause persists: loop overrun: the last' in asks[35].reason
+    # ... accepted once they keep their deadlines again.
+    assert asks[50].ok and asks[50].reason.startswith('reset from: loop overrun')
+    assert not rig.loop.faulted and not any(s.state.fault for s in rig.samples[52:])
+    stats = rig.loop.stats.summary(rig.loop.config.period_s)
+    assert stats['longest_overrun_streak'] >= 13 and stats['overruns'] >= 16
+    assert stats['deadline_misses'] >= 13  # each 2.5-period cycle also loses the next
+
+
+def test_overruns_are_counted_but_not_a_fault_when_off(rigs):
+    clock = FakeClock()
+    rig = rigs(loop={'mode': 'timer', 'realtime': False, 'max_overrun_cycles': 0},
+               clock=clock, waiter=clock.wait_until)
+    _costed(rig, clock, lambda n: 1.2)  # every cycle 20 % too long
+    rig.loop.run(100)
+    assert not rig.loop.faulted
+    assert rig.loop.stats.overruns == 100 and rig.loop.stats.longest_overrun_streak == 100
+    # The skip rule alone would see one cycle in five:
+    assert 15 <= rig.loop.stats.missed_deadlines <= 25

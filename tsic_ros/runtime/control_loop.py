@@ -23,6 +23,7 @@ from tsic_ros.control.limits import JointLimits
 from tsic_ros.control.params import ControllerParams
 from tsic_ros.exceptions import ConfigError
 from tsic_ros.hal.faults import DriveState, describe_fault
+from tsic_ros.hal.transport import BusState
 from tsic_ros.runtime import realtime
 from tsic_ros.runtime.pacing import Pacer, wait_until
 from tsic_ros.validation import check_ranges, ranged
@@ -31,6 +32,30 @@ __all__ = ['MODES', 'ControlLoop', 'Follow', 'Hold', 'LoopConfig', 'LoopStats', 
            'Retune', 'Sample']
 
 MODES = ('timer', 'free_run')
+# What a loop that faults before the law ever ran (a joint found beyond its hard limits, a
+# drive in FAULT at start) publishes with the joint's angles: nothing estimated yet (NaN),
+# the torque zero, the fault flagged.
+_NOT_STEPPED = ControllerState(*([math.nan] * 13), tau_m_nm=0.0, saturated=False,
+                               fault=True, tau_g_nm=math.nan, holding=False)
+# Overruns in a row that fault the loop, by default. Longer than any streak a loop that
+# does keep its rate shows here: at 1 kHz on this project's shared 2-core VM, busy with
+# other work (load 7), the longest streaks measured in 10-15 s were 5-14 (the loop alone,
+# the plant in its thread), 16-43 (a busy Python thread beside it) and 9-165 (the
+# controller node, its plant and ROS in one process, as test_nodes_virtual runs them).
+# 500 is three times the worst: the fault says the loop cannot keep its rate at all, not
+# that it was late for a while; a loop that stops is the drive watchdog's to catch.
+MAX_OVERRUN_CYCLES_DEFAULT = 500
+# The CAN controller's states the loop faults on: error-passive and bus-off. Error-warning
+# (an error counter at 96) is a diagnostic only: the node still takes part in the bus as
+# before, and CAN's retransmission repairs what caused it.
+BUS_FAULT = BusState.ERROR_PASSIVE
+_BUS_STATE_NAMES = {state: state.name.lower().replace('_', '-') for state in BusState}
+_BUS_STATE_WHY = {
+    BusState.ERROR_PASSIVE: 'an error counter reached 128 (a damaged bus, or no node '
+                            'acknowledging)',
+    BusState.BUS_OFF: 'the controller left the bus (transmit error counter past 255) until '
+                      'it is restarted',
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,6 +76,13 @@ class LoopConfig:
     # on the paper's actuator). 0: not checked.
     max_encoder_disagreement_rad: float = ranged(0.05, 0.0, 100.0,
                                                  'encoders disagreeing beyond this: fault')
+    # Timer mode: this many cycles in a row whose work ended after the next deadline (see
+    # runtime/pacing.py) mean the loop cannot keep its rate: fault (0: not checked). One
+    # stall, however long, is one overrun; a loop that takes longer than its period every
+    # cycle overruns in each.
+    max_overrun_cycles: int = ranged(MAX_OVERRUN_CYCLES_DEFAULT, 0, 10000000,
+                                     'timer mode: cycles in a row past their deadline: '
+                                     'fault (0: off)')
     publish_every: int = ranged(1, 1, 100000)
     expect_sensor: bool = True
     realtime: bool = True
@@ -143,6 +175,9 @@ class LoopStats:
         self.lateness_s = collections.deque(maxlen=window)
         self.cycles = 0
         self.missed_deadlines = 0
+        self.overruns = 0
+        """Timer mode: cycles whose work ended after the next deadline."""
+        self.longest_overrun_streak = 0
         self.missed_feedback = 0
         self.rejected_commands = 0
         self.started_wall_s = None
@@ -160,6 +195,8 @@ class LoopStats:
             'lateness_p50_us': pct(0.5), 'lateness_p99_us': pct(0.99),
             'lateness_max_us': late[-1] * 1e6 if late else 0.0,
             'deadline_misses': self.missed_deadlines,
+            'overruns': self.overruns,
+            'longest_overrun_streak': self.longest_overrun_streak,
             'missed_feedback': self.missed_feedback,
             'rejected_commands': self.rejected_commands,
         }
@@ -178,12 +215,14 @@ class ControlLoop:
     :param t0_s: loop time of cycle 0 (the ROS clock at activation), s
     :param log: callable(level, text) for the node's logger
     :param waiter: callable(deadline_s) for timer mode (default: sleep, then spin)
+    :param clock: callable() → s, the clock of the waiter's deadlines (default
+        time.monotonic; a test injects its own with a waiter that advances it)
     :param limits: :class:`~tsic_ros.control.limits.JointLimits` the command is held to
         (default: its defaults; the attribute `limits`, changed live by :class:`Retune`)
     """
 
     def __init__(self, link, controller, encoder_m, encoder_l, config, publish=None,
-                 t0_s=0.0, log=None, waiter=wait_until, limits=None):
+                 t0_s=0.0, log=None, waiter=wait_until, limits=None, clock=time.monotonic):
         self.link = link
         self.controller = controller
         self.encoder_m = encoder_m
@@ -199,6 +238,9 @@ class ControlLoop:
         self.realtime_status = 'not applied'
         self._log = log or (lambda level, text: None)
         self._waiter = waiter
+        self._clock = clock
+        self._pacer = None
+        self._transport = link.transport
         self._inbox = collections.deque()
         self._stop = threading.Event()
         self._thread = None
@@ -258,31 +300,46 @@ class ControlLoop:
         """Loop time of cycle `k`, s: t0 + k·period (the stamp of its messages)."""
         return self.t0_s + k * self.config.period_s
 
-    def run(self):
-        """Run cycles until :meth:`stop`, in the calling thread.
+    def run(self, cycles=None):
+        """Run cycles until :meth:`stop` (or `cycles` of them), in the calling thread.
 
         `timer`: cycle k at deadline start + k·period (real-time settings applied first,
-        lateness recorded, lost cycles skipped); `free_run`: back to back. An exception
-        in a cycle faults the loop (zero torque, drive disabled) and ends it.
+        lateness recorded, lost cycles skipped, `loop.max_overrun_cycles` overruns in a
+        row a fault); `free_run`: back to back. An exception in a cycle faults the loop
+        (zero torque, drive disabled) and ends it.
         """
         cfg = self.config
-        if cfg.realtime and cfg.mode == 'timer':
+        timer = cfg.mode == 'timer'
+        if cfg.realtime and timer:
             self.realtime_status = realtime.apply(cfg.priority, cfg.cpu)
-        elif cfg.mode == 'free_run':
+        elif not timer:
             self.realtime_status = 'not applied (free_run has no deadlines)'
         stats, stop = self.stats, self._stop
-        pacer = Pacer(cfg.period_s, self._waiter)
+        pacer = Pacer(cfg.period_s, self._waiter, self._clock)
         pacer.start()
-        stats.started_wall_s = pacer.started_s
+        self._pacer = pacer if timer else None
+        stats.started_wall_s = time.monotonic()
+        max_overruns = cfg.max_overrun_cycles
         k = 0
+        ran = 0
         try:
-            while not stop.is_set():
-                if cfg.mode == 'timer':
+            while not stop.is_set() and (cycles is None or ran < cycles):
+                if timer:
                     k, late = pacer.wait_next()
                     stats.lateness_s.append(late)
                     stats.missed_deadlines = pacer.missed
                 self.run_cycle(k)
                 k += 1
+                ran += 1
+                if timer and pacer.end_cycle():
+                    stats.overruns = pacer.overruns
+                    stats.longest_overrun_streak = pacer.longest_overrun_streak
+                    if max_overruns and pacer.overrun_streak >= max_overruns:
+                        # The next cycle, late already, sends the zero torque.
+                        self._enter_fault(
+                            f'loop overrun: {pacer.overrun_streak} cycles in a row ended '
+                            f'past their deadline (loop.max_overrun_cycles = '
+                            f'{max_overruns}); the loop cannot keep {cfg.rate_hz:g} Hz')
         except Exception as exc:  # noqa: BLE001 - the loop must leave the drive safe
             self._enter_fault(f'control loop error: {exc!r}')
             self._log('error', self.fault_reason)
@@ -319,9 +376,12 @@ class ControlLoop:
             return
         theta_m = self.encoder_m.to_rad(result.motor_counts)
         theta_l = self.encoder_l.to_rad(result.load_counts)
+        # Before a start: a joint found beyond its hard limits is not commanded at all.
+        reason = self._beyond_limits(theta_l)
         if self._command is None:
             self._start_from(theta_m, theta_l)
-        reason = self._disagreement(theta_m, theta_l)
+        if reason is None:
+            reason = self._disagreement(theta_m, theta_l)
         if reason is not None:
             self._enter_fault(reason)
             link.send_torque(0.0, enable=False)
@@ -352,8 +412,12 @@ class ControlLoop:
                            math.nan if sensor is None else sensor, state))
 
     def _fault_of(self, result):
-        """Why this cycle's replies are a fault, the encoders' agreement aside (None: they
-        are not)."""
+        """Why this cycle's replies (and the bus they came on) are a fault, the encoders
+        aside (None: they are not)."""
+        if self._transport.bus_state >= BUS_FAULT:
+            # A name of its own: the drive may still answer (error-passive) or fall
+            # silent (bus-off), and then the silence is not the drive's.
+            return self._bus_fault()
         if result.drive_state == DriveState.FAULT:
             return f'drive fault: {describe_fault(result.fault_code)}'
         if not result.feedback_ok:
@@ -365,6 +429,27 @@ class ControlLoop:
             return (f'drive heartbeat lost: no DRIVE_STATUS for more than '
                     f'{self.config.heartbeat_timeout_cycles} cycles')
         return None
+
+    def _bus_fault(self):
+        """The bus fault's reason: the state, the bus, what it means (an error frame's)."""
+        transport = self._transport
+        state = transport.bus_state
+        return (f'CAN {_BUS_STATE_NAMES[state]} on {transport.name}: '
+                f'{_BUS_STATE_WHY[state]}, as its error frames report')
+
+    def _beyond_limits(self, theta_l):
+        """Why the measured load position is a fault (None: within the hard limits), rad.
+
+        No margin: the hard limits are the line itself; the room for stopping (a command
+        clamped at a soft limit carries the joint about v/ωp past it) is what the soft
+        limits leave inside them.
+        """
+        limits = self.limits
+        low, high = limits.hard_position_min_rad, limits.hard_position_max_rad
+        if low <= theta_l <= high:
+            return None
+        return (f'load position {theta_l:+.4f} rad beyond the hard limits [{low:g}, {high:g}]'
+                ' rad (limits.hard_position_min_rad, limits.hard_position_max_rad)')
 
     def _disagreement(self, theta_m, theta_l):
         """Why the encoders disagree (None: they do not), angles in rad."""
@@ -408,8 +493,14 @@ class ControlLoop:
         if result is None or not result.feedback_ok:
             reason = reason or 'no feedback from the drive'
         elif reason is None:
-            reason = self._disagreement(self.encoder_m.to_rad(result.motor_counts),
-                                        self.encoder_l.to_rad(result.load_counts))
+            theta_l = self.encoder_l.to_rad(result.load_counts)
+            reason = (self._beyond_limits(theta_l)
+                      or self._disagreement(self.encoder_m.to_rad(result.motor_counts),
+                                            theta_l))
+        pacer = self._pacer
+        if reason is None and pacer is not None and pacer.overrun_streak:
+            reason = (f'loop overrun: the last {pacer.overrun_streak} cycle(s) ended past '
+                      'their deadline')
         if result is not None and result.drive_state == DriveState.FAULT:
             # A real drive leaves FAULT on a fault reset: ask it, the caller asks again.
             self.link.reset_fault()
@@ -474,7 +565,9 @@ class ControlLoop:
             self._fault = True
             self.fault_reason = reason
             state = self.controller.snapshot()
-            if state is not None:
+            if state is None:
+                self._fault_state = _NOT_STEPPED
+            else:
                 flags = {'fault': True, 'tau_m_nm': 0.0, 'saturated': False}
                 self._fault_state = state._replace(
                     **{k: v for k, v in flags.items() if k in state._fields})

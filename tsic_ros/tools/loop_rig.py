@@ -8,6 +8,8 @@ the cycles run by the caller. The fault table and the loop's tests use it.
 
 import itertools
 
+import can
+
 from tsic_ros.control.command import trajectory_from_points
 from tsic_ros.control.joint_controller import JointController
 from tsic_ros.control.params import ControllerParams
@@ -36,11 +38,14 @@ class LoopRig:
     :param scenario: the plant's environment
     :param loop: LoopConfig overrides; `drive`: DriveConfig overrides; `encoder`:
         EncoderConfig overrides; `heartbeat_cycles`: the link's heartbeat supervision
+    :param limits: the loop's JointLimits (default: their defaults)
+    :param waiter, clock: the loop's timer-mode pacing (see ControlLoop), for a test
+        that runs `loop.run(cycles)` itself
     """
 
     def __init__(self, collision=None, scenario=Scenario(), loop=None, drive=None,
-                 encoder=None, heartbeat_cycles=None):
-        channel = f'loop-rig-{next(_channels)}'
+                 encoder=None, heartbeat_cycles=None, limits=None, waiter=None, clock=None):
+        channel = self.channel = f'loop-rig-{next(_channels)}'
         self.ends = [CanConfig(channel=channel).open() for _ in range(2)]
         self.plant = Actuator(PlantParams(), scenario, TS_S)
         self.drive = VirtualDrive(DeviceEndpoint(self.ends[1], 1), self.plant,
@@ -58,13 +63,25 @@ class LoopRig:
                                 JointController(ControllerParams(ts_s=TS_S), collision),
                                 *EncoderConfig(**(encoder or {})).encoders(), config,
                                 publish=self.samples.append,
-                                log=lambda level, text: self.logs.append((level, text)))
+                                log=lambda level, text: self.logs.append((level, text)),
+                                limits=limits, **{name: value for name, value in (
+                                    ('waiter', waiter), ('clock', clock)) if value})
         self.k = 0
 
     def run(self, seconds):
         for _ in range(int(round(seconds / TS_S))):
             self.loop.run_cycle(self.k)
             self.k += 1
+
+    def send_from_peer(self, *messages):
+        """Send python-can messages (error frames, say) from a third bus on the channel,
+        as another node or the interface would: both ends receive them."""
+        peer = can.Bus(interface='virtual', channel=self.channel, ignore_config=True)
+        try:
+            for message in messages:
+                peer.send(message)
+        finally:
+            peer.shutdown()
 
     def move(self, times_s, positions_rad):
         """A trajectory through the points, from the command in force."""
