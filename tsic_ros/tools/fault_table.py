@@ -1,26 +1,48 @@
 """`make test-faults`: every fault scenario through the controller's loop, as a table.
 
 Each scenario runs the controller's own loop (:class:`~tsic_ros.tools.loop_rig.LoopRig`:
-`ControlLoop`, a real `DriveLink` on python-can's in-process bus) against the virtual drive, which injects the fault on the bus (`inject.*`, see
-:class:`~tsic_ros.hal.virtual_drive.InjectConfig`). The joint moves; at `INJECT_S` the
-fault comes; the table says after how many cycles the loop faulted, the largest torque it
-sent after that (0 is the only right answer), whether `~/reset_fault` brought it back once
-the cause was gone, and how many cycles published no sample (the joint must stay seen).
+`ControlLoop`, a real `DriveLink` on python-can's in-process bus) against the virtual
+drive, which injects the fault on the bus (`inject.*`, see
+:class:`~tsic_ros.hal.virtual_drive.InjectConfig`), or a third bus on the channel sends
+error frames as SocketCAN reports them, or the environment pushes the link. The joint
+moves; at `INJECT_S` the fault comes; the table says after how many cycles the loop
+faulted, the largest torque it sent after that (0 is the only right answer), whether
+`~/reset_fault` brought it back once the cause was gone, and how many cycles published no
+sample (the joint must stay seen).
+
+The overrun row runs the loop's own timer mode (`ControlLoop.run`) on an injected clock:
+from the injection each cycle costs 2.5 periods of that clock, so the result does not
+depend on this host's timing.
 """
 
 import dataclasses
 import sys
 
 from tsic_ros.control.collision import CollisionParams
+from tsic_ros.control.limits import JointLimits
 from tsic_ros.hal.faults import FaultCode
+from tsic_ros.hal.transport import (CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_CRTL_ACTIVE,
+                                    CAN_ERR_CRTL_TX_PASSIVE, CAN_ERR_CRTL_TX_WARNING,
+                                    CAN_ERR_RESTARTED, error_frame)
 from tsic_ros.hal.virtual_drive import DriveConfig, InjectConfig
 from tsic_ros.plant.params import Scenario
+from tsic_ros.runtime.control_loop import ResetFault
 from tsic_ros.tools.loop_rig import TS_S, LoopRig
 
 __all__ = ['SCENARIOS', 'FaultScenario', 'Outcome', 'format_table', 'main', 'run_scenario']
 
 INJECT_S = 0.5
 AFTER_S = 0.5
+# The overrun row: what a cycle costs on its clock, in periods, before the injection and
+# from it until the cause goes.
+CHEAP_PERIODS = 0.05
+SLOW_PERIODS = 2.5
+# The pushed row: limits with room for the move (to 0.6 rad), an end stop beyond them, a
+# push stronger than the motor (n·τmax = 48.5 N·m at the load), then a hand that stays.
+_ROOM = JointLimits(position_min_rad=-0.7, position_max_rad=0.7,
+                    hard_position_min_rad=-0.8, hard_position_max_rad=0.8)
+_PUSHED = Scenario(user_torque_nm=-80.0, wall=True, wall_angle_rad=0.85)
+_HELD = Scenario(user_torque_nm=-2.0, wall=True, wall_angle_rad=0.85)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -33,6 +55,17 @@ class FaultScenario:
     drive_at_inject: dict = None
     """DriveConfig overrides from INJECT_S (e.g. a heartbeat that stops)."""
     rig: dict = dataclasses.field(default_factory=dict)
+    bus_at_inject: tuple = ()
+    """python-can messages (error frames) a third bus sends at INJECT_S ..."""
+    bus_at_clear: tuple = ()
+    """... and when the cause goes."""
+    scenario_at_inject: Scenario = None
+    """The plant's environment from INJECT_S ..."""
+    scenario_at_clear: Scenario = None
+    """... and from when the cause goes (None: as at the start)."""
+    timed: bool = False
+    """Run the loop's timer mode on an injected clock, cycles costing SLOW_PERIODS from
+    INJECT_S until the cause goes (an overrun streak)."""
     faults: bool = True
     """False: the loop must ride it out (garbage on the bus)."""
     recovers: bool = True
@@ -53,6 +86,19 @@ SCENARIOS = (
         'scenario': Scenario(wall=True, wall_angle_rad=0.12)}),
     FaultScenario('garbage, 5 frames a cycle',
                   InjectConfig(mode='garbage', garbage_per_period=5), faults=False),
+    FaultScenario('CAN bus-off, restarted', bus_at_inject=(error_frame(CAN_ERR_BUSOFF),),
+                  bus_at_clear=(error_frame(CAN_ERR_RESTARTED),)),
+    FaultScenario('CAN error-passive', bus_at_inject=(
+        error_frame(CAN_ERR_CRTL, CAN_ERR_CRTL_TX_PASSIVE, tx_errors=128),),
+        bus_at_clear=(error_frame(CAN_ERR_CRTL, CAN_ERR_CRTL_ACTIVE, tx_errors=0),)),
+    FaultScenario('CAN error-warning', bus_at_inject=(
+        error_frame(CAN_ERR_CRTL, CAN_ERR_CRTL_TX_WARNING, tx_errors=96),),
+        bus_at_clear=(error_frame(CAN_ERR_CRTL, CAN_ERR_CRTL_ACTIVE, tx_errors=0),),
+        faults=False),
+    FaultScenario('pushed beyond hard limit', rig={'limits': _ROOM},
+                  scenario_at_inject=_PUSHED, scenario_at_clear=_HELD, recovers=False),
+    FaultScenario('loop overrun streak', timed=True, rig={'loop': {
+        'mode': 'timer', 'realtime': False, 'max_overrun_cycles': 100}}),
 )
 
 
@@ -73,8 +119,11 @@ class Outcome:
 
 def run_scenario(scenario):
     """Run one scenario: move, inject at INJECT_S, watch AFTER_S, clear it, reset."""
+    if scenario.timed:
+        return _run_timed(scenario)
     rig_args = dict(scenario.rig)
     with LoopRig(**rig_args) as rig:
+        start_scenario = rig.plant.scenario
         rig.run(0.05)
         rig.move([2.0], [0.6])
         rig.run(INJECT_S - 0.05)
@@ -83,6 +132,10 @@ def run_scenario(scenario):
             rig.drive.inject = scenario.inject
         if scenario.drive_at_inject:
             rig.drive.config = DriveConfig(**scenario.drive_at_inject)
+        if scenario.bus_at_inject:
+            rig.send_from_peer(*scenario.bus_at_inject)
+        if scenario.scenario_at_inject is not None:
+            rig.plant.scenario = scenario.scenario_at_inject
         out = Outcome(scenario.name)
         faulted_at = None
         for _ in range(int(round(AFTER_S / TS_S))):
@@ -99,6 +152,9 @@ def run_scenario(scenario):
         # loop measures the disagreement from where it restarts).
         rig.drive.inject = InjectConfig()
         rig.drive.config = DriveConfig()
+        if scenario.bus_at_clear:
+            rig.send_from_peer(*scenario.bus_at_clear)
+        rig.plant.scenario = scenario.scenario_at_clear or start_scenario
         # As an operator would: reset, and again while a cause shows (a drive back on the
         # bus reports the fault its own watchdog latched meanwhile; a reset to it clears
         # it), at most three times.
@@ -111,6 +167,62 @@ def run_scenario(scenario):
                 break
         out.recovered = ok and not rig.loop.faulted
         return out
+
+
+class _Clock:
+    """The timed row's clock: the loop's waiter jumps to each deadline, each cycle's cost
+    is added to it."""
+
+    def __init__(self):
+        self.now_s = 0.0
+
+    def __call__(self):
+        return self.now_s
+
+    def wait_until(self, deadline_s):
+        self.now_s = max(self.now_s, deadline_s)
+
+
+def _run_timed(scenario):
+    """The overrun row, in one `ControlLoop.run`: its steps are taken by the cycle index
+    (cycles run, not periods: the slow ones skip what they lose), in the publish hook."""
+    clock = _Clock()
+    inject_at = int(round(INJECT_S / TS_S))
+    clear_at = inject_at + int(round(AFTER_S / TS_S))
+    # As run_scenario: a reset 0.05 s after the cause went, then every 0.35 s, 3 at most.
+    resets = {clear_at + 50 + 350 * i: ResetFault() for i in range(3)}
+    out = Outcome(scenario.name)
+    seen = [0]
+    with LoopRig(clock=clock, waiter=clock.wait_until, **scenario.rig) as rig:
+        loop = rig.loop
+        period = loop.config.period_s
+        faulted_at = []
+
+        def step(sample):
+            n = loop.stats.cycles  # this cycle's index (counted when it ends)
+            if n == 50:
+                rig.move([2.0], [0.6])
+            if loop.faulted and not faulted_at and n > inject_at:
+                # The streak's last cycle faulted it, after its own torque went out.
+                faulted_at.append(n - 1)
+                out.detected_cycles = n - 1 - inject_at
+                out.reason = loop.fault_reason
+            if faulted_at:
+                out.max_torque_after_nm = max(out.max_torque_after_nm, abs(loop.tau_m_nm))
+            seen[0] += inject_at <= n < clear_at
+            ask = resets.get(n)
+            if ask is not None and not any(a.ok for a in resets.values()):
+                loop.submit(ask)
+            slow = inject_at <= n < clear_at
+            clock.now_s += (SLOW_PERIODS if slow else CHEAP_PERIODS) * period
+        loop.publish = step
+        loop.run(max(resets) + 300)
+    out.silent_cycles = (clear_at - inject_at) - seen[0]
+    answered = [a for _, a in sorted(resets.items()) if a.done.is_set()]
+    if answered:
+        out.reset_answer = answered[-1].reason
+    out.recovered = any(a.ok for a in answered) and not loop.faulted
+    return out
 
 
 def format_table(outcomes):
