@@ -129,8 +129,8 @@ def test_error_passive_faults_and_warning_is_only_a_diagnostic(rigs):
     assert all(s.tau_m_nm == 0.0 for s in _after_fault(rig))
     ok, reason = rig.reset_fault()
     assert not ok and 'error-passive' in reason
-    # Back below 128: error-warning (kernels that never report error-active again say
-    # only this), which is not a fault: the reset is accepted.
+    # Back below 128: error-warning (on the way down a driver may report only this),
+    # which is not a fault: the reset is accepted.
     rig.send_from_peer(error_frame(CAN_ERR_CRTL, CAN_ERR_CRTL_RX_WARNING, rx_errors=100))
     rig.run(0.01)
     ok, reason = rig.reset_fault()

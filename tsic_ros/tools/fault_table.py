@@ -41,8 +41,8 @@ SLOW_PERIODS = 2.5
 # push stronger than the motor (n·τmax = 48.5 N·m at the load), then a hand that stays.
 _ROOM = JointLimits(position_min_rad=-0.7, position_max_rad=0.7,
                     hard_position_min_rad=-0.8, hard_position_max_rad=0.8)
-_PUSHED = Scenario(user_torque_nm=-80.0, wall=True, wall_angle_rad=0.85)
-_HELD = Scenario(user_torque_nm=-2.0, wall=True, wall_angle_rad=0.85)
+_PUSHED = Scenario(user_torque_nm=-60.0, wall=True, wall_angle_rad=0.9)
+_HELD = Scenario(user_torque_nm=-2.0, wall=True, wall_angle_rad=0.9)
 
 
 @dataclasses.dataclass(frozen=True)
