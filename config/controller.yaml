@@ -14,7 +14,7 @@ controller:
       counts_per_rev_l: 1048576
       direction_m: 1          # +1, or -1 for an encoder that counts against the joint's
       direction_l: 1          # positive sense (tsic-calibrate checks both)
-      max_speed_rad_s: 50.0   # rad/s (load): an encoder step faster than this is not believed
+      max_speed_rad_s: 100.0  # rad/s (load): an encoder step faster than this is not believed
     loop:
       mode: timer             # timer (absolute deadlines) | free_run (lockstep, tests)
       rate_hz: 1000.0

@@ -30,7 +30,7 @@ plant:
     # node's own section, not one of the joint's, and the offline tools that read this
     # file refuse a section they do not know.
     # inject:
-    #   mode: none            # none | encoder_slip | emcy | silent | garbage
+    #   mode: none            # none | encoder_slip | emcy | silent | garbage | stale
     #                         #  encoder_slip: the motor encoder reports slip_counts more
     #                         #    each period (the plant is untouched); the offset stays
     #                         #  emcy: on entering it (or on a new emcy_code), one EMCY with
@@ -43,6 +43,8 @@ plant:
     #                         #    frames (random ids 0..0x7FF and lengths 0..8, never
     #                         #    SYNC nor this node's TORQUE_CMD; every other one on
     #                         #    this node's reply ids with a random payload)
+    #                         #  stale: the replies carry the counter of the SYNC before
+    #                         #    the mode began (a drive repeating an old SYNC)
     #   emcy_code: 2          # faults.FaultCode 1..9: 1 command_timeout, 2 overcurrent,
     #                         #  3 overvoltage, 4 undervoltage, 5 overtemperature,
     #                         #  6 motor_encoder, 7 load_encoder, 8 hardware, 9 protocol

@@ -53,7 +53,7 @@ def test_invalid_configuration_raises_config_error(kwargs):
 
 
 def test_the_believable_step_is_the_fastest_speed_over_one_period():
-    config = EncoderConfig()  # 65536 and 2²⁰ counts per rev, 50 rad/s
+    config = EncoderConfig(max_speed_rad_s=50.0)  # 65536 and 2²⁰ counts per rev
     motor, load = config.max_step_counts(1e-3, 75.8)
     assert motor == math.ceil(50.0 * 1e-3 / (2 * math.pi) * 75.8 * 65536)  # 39 537
     assert load == math.ceil(50.0 * 1e-3 / (2 * math.pi) * 2**20)           # 8 345
@@ -61,7 +61,9 @@ def test_the_believable_step_is_the_fastest_speed_over_one_period():
     assert EncoderConfig(max_speed_rad_s=1e-6).max_step_counts(1e-3, 75.8) == (1, 1)
 
 
-def test_a_step_the_24_bit_register_cannot_tell_from_a_wrap_is_refused_by_name():
-    # 1000 rad/s at 10 Hz is 79 M motor counts a cycle; the register tells up to 8.4 M.
-    with pytest.raises(ConfigError, match=r'encoder\.max_speed_rad_s: 1000 rad/s .* 10 Hz'):
-        EncoderConfig(max_speed_rad_s=1000.0).max_step_counts(0.1, 75.8)
+def test_at_a_low_rate_the_24_bit_register_bounds_the_motor_step():
+    # 100 rad/s at 5 Hz would be 15.8 M motor counts a cycle; the register tells 8.4 M.
+    motor, load = EncoderConfig().max_step_counts(0.2, 75.8)
+    assert motor == 2**23 - 1
+    assert load == math.ceil(100.0 * 0.2 / (2 * math.pi) * 2**20)
+    assert EncoderConfig().max_step_counts(0.1, 75.8)[0] == 7_906_227  # 10 Hz: the speed's

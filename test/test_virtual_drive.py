@@ -348,6 +348,24 @@ def test_garbage_after_the_replies_every_period(bench_factory):
         assert again.cycle(torque=0.05)[2:8] == period
 
 
+def test_stale_injection_repeats_the_counter_before_it_began(bench_factory):
+    bench = bench_factory()
+    counters = []
+    for k in range(6):
+        if k == 2:
+            bench.drive.inject = InjectConfig(mode='stale')
+        if k == 5:
+            bench.drive.inject = InjectConfig()
+        frames = bench.cycle(torque=0.05)
+        feedback, = decoded(frames, Kind.FEEDBACK)
+        sensor, = decoded(frames, Kind.TORQUE_SENSOR)
+        assert sensor.counter == feedback.counter
+        counters.append(feedback.counter)
+    assert counters == [0, 1, 1, 1, 1, 5]
+    assert bench.drive.injected.stale_periods == 3
+    assert bench.drive.state == DriveState.ENABLED  # its commands still carry the SYNC's
+
+
 def test_garbage_frames_are_counted_by_the_controller_which_keeps_its_cycles(bench_factory):
     bench = bench_factory(inject=InjectConfig(mode='garbage', garbage_per_period=4, seed=1))
     link = DriveLink(bench.peer, NODE, on_sent=bench.drive.serve_pending)

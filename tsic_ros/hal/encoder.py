@@ -80,11 +80,12 @@ class EncoderConfig:
     counts_per_rev_l: int = ranged(1048576, 16, _MAX_COUNTS, 'load encoder counts per rev')
     direction_m: int = ranged(1, -1, 1, 'motor encoder sense, +1 or -1')
     direction_l: int = ranged(1, -1, 1, 'load encoder sense, +1 or -1')
-    # A joint cannot move faster than this, pushed or not: a step beyond it in one cycle is
-    # a glitch or a forged frame (issue 11 item 7), and the link does not believe it.
+    # A joint cannot move faster than this, pushed or not (10× the default velocity limit;
+    # the fault table's 60 N·m push reaches 60 rad/s on the virtual plant): a step beyond
+    # it in one cycle is a glitch or a forged frame (issue 11 item 7), not believed.
     max_speed_rad_s: float = ranged(
-        50.0, 0.0, 10_000.0, 'fastest believable load speed, rad/s: an encoder step beyond '
-        'it in one cycle is not believed (0: not checked)')
+        100.0, 0.0, 10_000.0, 'fastest believable load speed, rad/s: an encoder step '
+        'beyond it in one cycle is not believed (0: not checked)')
 
     def __post_init__(self):
         check_ranges(self)
@@ -95,22 +96,18 @@ class EncoderConfig:
     def max_step_counts(self, period_s, n):
         """(motor, load) largest believable step per cycle, counts; None when not checked.
 
+        The motor's is at most what its 24-bit register on the bus can tell from a wrap
+        (2²³ − 1 counts): at a low rate that, not the speed, bounds it.
+
         :param period_s: control period, s.
         :param n: gear ratio (motor turns per load turn).
-        :raises ConfigError: when the motor's step could not be told from a wrap of its
-            24-bit register on the bus (``encoder.max_speed_rad_s`` too high for the rate).
         """
         if not self.max_speed_rad_s:
             return None
-        turns_l = self.max_speed_rad_s * period_s / (2.0 * math.pi)
+        turns_l = self.max_speed_rad_s * period_s / TAU
         motor = max(1, math.ceil(turns_l * abs(n) * self.counts_per_rev_m))
         load = max(1, math.ceil(turns_l * self.counts_per_rev_l))
-        if motor >= MOTOR_POS_SPAN // 2:
-            raise ConfigError(
-                f'encoder.max_speed_rad_s: {self.max_speed_rad_s:g} rad/s is {motor} motor '
-                f'counts a cycle at {1.0 / period_s:g} Hz, more than the 24-bit register can '
-                f'tell from a wrap ({MOTOR_POS_SPAN // 2 - 1})')
-        return motor, load
+        return min(motor, MOTOR_POS_SPAN // 2 - 1), load
 
     def encoders(self):
         """(motor, load) :class:`Encoder` pair."""

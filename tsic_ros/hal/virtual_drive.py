@@ -25,7 +25,7 @@ from tsic_ros.validation import check_ranges, ranged
 
 __all__ = ['INJECT_MODES', 'DriveConfig', 'InjectConfig', 'InjectCounters', 'VirtualDrive']
 
-INJECT_MODES = ('none', 'encoder_slip', 'emcy', 'silent', 'garbage')
+INJECT_MODES = ('none', 'encoder_slip', 'emcy', 'silent', 'garbage', 'stale')
 
 
 
@@ -81,7 +81,10 @@ class InjectConfig:
       transceiver); SYNC still advances the simulation, the last torque stays until the
       drive's own watchdog takes it off (its EMCY unsent); back on the bus it sends its
       DRIVE_STATUS at once;
-    - ``garbage``: after its replies, `garbage_per_period` random frames per period.
+    - ``garbage``: after its replies, `garbage_per_period` random frames per period;
+    - ``stale``: its replies carry the counter of the SYNC before it entered the mode (a
+      drive that repeats an old SYNC, or answers one cycle behind for ever), their contents
+      real.
     """
 
     mode: str = dataclasses.field(default='none', metadata={
@@ -108,7 +111,7 @@ class InjectCounters(Counters):
     """What the injection did, since the drive was made."""
 
     __slots__ = ('slip_periods', 'emcy_injected', 'silent_periods', 'commands_unheard',
-                 'garbage_sent')
+                 'garbage_sent', 'stale_periods')
 
 
 class VirtualDrive:
@@ -146,6 +149,7 @@ class VirtualDrive:
         self._slip = 0
         self._rng = random.Random(0)
         self._garbage_k = 0
+        self._last_counter = self._stale_counter = 0
         node = endpoint.node_id
         # A babbling drive garbles what it sends. Never SYNC nor its own TORQUE_CMD: where
         # the interface loops a node's frames back to it (udp_multicast), it would hear
@@ -197,6 +201,11 @@ class VirtualDrive:
         if inject is not self._active:
             self._enter(inject)
         mode = inject.mode
+        if mode == 'stale':
+            self.injected.stale_periods += 1
+            reply_counter = self._stale_counter
+        else:
+            reply_counter = self._last_counter = counter
         if self.state == DriveState.ENABLED:
             self._since_command += 1
             if self._since_command > cfg.command_timeout_cycles:
@@ -212,9 +221,9 @@ class VirtualDrive:
                 self._slip = _motor_register(self._slip + inject.slip_counts)
                 self.injected.slip_periods += 1
             ep = self.endpoint
-            ep.send_feedback(counter, _motor_register(act.motor_counts() + self._slip),
+            ep.send_feedback(reply_counter, _motor_register(act.motor_counts() + self._slip),
                              act.load_counts())
-            ep.send_torque_sensor(counter, act.sensor_torque_nm())
+            ep.send_torque_sensor(reply_counter, act.sensor_torque_nm())
             if self.periods % cfg.heartbeat_every == 0:
                 ep.send_status(int(self.state), int(self.fault_code))
             if mode == 'garbage':
@@ -262,6 +271,8 @@ class VirtualDrive:
         if mode == 'emcy' and (old.mode != 'emcy' or old.emcy_code != inject.emcy_code):
             self.injected.emcy_injected += 1
             self._fault(FaultCode(inject.emcy_code))
+        if mode == 'stale' and old.mode != 'stale':
+            self._stale_counter = self._last_counter
         if mode == 'garbage' and (old.mode != 'garbage' or old.seed != inject.seed):
             self._rng = random.Random(inject.seed)  # the same garbage for the same seed
             self._garbage_k = 0

@@ -422,6 +422,10 @@ class ControlLoop:
             return f'drive fault: {describe_fault(result.fault_code)}'
         if not result.feedback_ok:
             if result.timed_out:
+                if result.stale_cycles == result.missed_cycles:
+                    return (f'drive answers stale: for {result.missed_cycles} cycles its '
+                            f'FEEDBACK carried an older SYNC counter (replies late, or a '
+                            f'drive repeating an old SYNC)')
                 return f'drive silent for {result.missed_cycles} cycles'
             return None
         # A heartbeat counts once one came: a drive is known by its first DRIVE_STATUS.

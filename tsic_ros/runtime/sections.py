@@ -140,7 +140,6 @@ def joint_parameters(sections, known=()):
     limits = build_section('limits', sections.get('limits'))
     limits.check_torque(control.tau_m_max_nm)
     encoder = build_section('encoder', sections.get('encoder'))
-    encoder.max_step_counts(loop.period_s, control.n)  # refused here, not at configure
     return JointParameters(
         control=control, loop=loop,
         plant=build_section('plant', sections.get('plant')),

@@ -18,7 +18,10 @@ depend on this host's timing.
 import dataclasses
 import sys
 
+from tsic_ros.console import ArgumentParser, run_cli
 from tsic_ros.control.collision import CollisionParams
+from tsic_ros.exceptions import UsageError
+from tsic_ros.hal.can_config import CanConfig
 from tsic_ros.control.limits import JointLimits
 from tsic_ros.hal.faults import FaultCode
 from tsic_ros.hal.transport import (CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_CRTL_ACTIVE,
@@ -84,6 +87,7 @@ SCENARIOS = (
     FaultScenario('collision (reaction fault)', rig={
         'collision': CollisionParams(reaction='fault', torque_nm=1.0),
         'scenario': Scenario(wall=True, wall_angle_rad=0.12)}),
+    FaultScenario('drive replies stale', InjectConfig(mode='stale')),
     FaultScenario('garbage, 5 frames a cycle',
                   InjectConfig(mode='garbage', garbage_per_period=5), faults=False),
     FaultScenario('CAN bus-off, restarted', bus_at_inject=(error_frame(CAN_ERR_BUSOFF),),
@@ -117,12 +121,14 @@ class Outcome:
     reset_answer: str = ''
 
 
-def run_scenario(scenario):
-    """Run one scenario: move, inject at INJECT_S, watch AFTER_S, clear it, reset."""
+def run_scenario(scenario, bus=None):
+    """Run one scenario: move, inject at INJECT_S, watch AFTER_S, clear it, reset.
+
+    :param bus: the rig's bus, a CanConfig (None: the in-process bus)
+    """
     if scenario.timed:
-        return _run_timed(scenario)
-    rig_args = dict(scenario.rig)
-    with LoopRig(**rig_args) as rig:
+        return _run_timed(scenario, bus)
+    with LoopRig(bus=bus, **scenario.rig) as rig:
         start_scenario = rig.plant.scenario
         rig.run(0.05)
         rig.move([2.0], [0.6])
@@ -183,7 +189,7 @@ class _Clock:
         self.now_s = max(self.now_s, deadline_s)
 
 
-def _run_timed(scenario):
+def _run_timed(scenario, bus):
     """The overrun row, in one `ControlLoop.run`: its steps are taken by the cycle index
     (cycles run, not periods: the slow ones skip what they lose), in the publish hook."""
     clock = _Clock()
@@ -193,7 +199,7 @@ def _run_timed(scenario):
     resets = {clear_at + 50 + 350 * i: ResetFault() for i in range(3)}
     out = Outcome(scenario.name)
     seen = [0]
-    with LoopRig(clock=clock, waiter=clock.wait_until, **scenario.rig) as rig:
+    with LoopRig(clock=clock, waiter=clock.wait_until, bus=bus, **scenario.rig) as rig:
         loop = rig.loop
         period = loop.config.period_s
         faulted_at = []
@@ -240,12 +246,41 @@ def format_table(outcomes):
     return lines
 
 
+def build_parser():
+    parser = ArgumentParser(
+        prog='python -m tsic_ros.tools.fault_table',
+        description='Every fault scenario through the controller\'s loop, as a table; '
+                    'exit 1 when a row goes wrong.')
+    parser.add_argument('--interface', default='virtual',
+                        help='python-can interface (virtual: the in-process bus; socketcan '
+                             'with --channel vcan0: through the kernel)')
+    parser.add_argument('--channel', default=None,
+                        help='its channel (default: an in-process channel per scenario)')
+    parser.add_argument('--only', action='append', default=[], metavar='TEXT',
+                        help='run only the scenarios whose name contains TEXT (repeatable)')
+    return parser
+
+
 def main(argv=None):
-    outcomes = [run_scenario(s) for s in SCENARIOS]
+    """`make test-faults`; exit 0 when every row is right, 1 when one goes wrong, 2 for
+    bad options or a bus that cannot be opened (one line)."""
+    return run_cli('fault_table', _main, argv)
+
+
+def _main(argv):
+    args = build_parser().parse_args(argv)
+    bus = None
+    if args.interface != 'virtual' or args.channel:
+        bus = CanConfig(interface=args.interface, channel=args.channel or 'vcan0')
+    chosen = [s for s in SCENARIOS
+              if not args.only or any(text in s.name for text in args.only)]
+    if not chosen:
+        raise UsageError(f'--only {" ".join(args.only)}: no scenario matches')
+    outcomes = [run_scenario(s, bus) for s in chosen]
     print('\n'.join(format_table(outcomes)))
     ok = all(o.recovered == s.recovers and o.max_torque_after_nm == 0.0
              and (o.detected_cycles is not None) == s.faults
-             for o, s in zip(outcomes, SCENARIOS))
+             for o, s in zip(outcomes, chosen))
     return 0 if ok else 1
 
 

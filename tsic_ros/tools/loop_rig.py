@@ -41,12 +41,17 @@ class LoopRig:
     :param limits: the loop's JointLimits (default: their defaults)
     :param waiter, clock: the loop's timer-mode pacing (see ControlLoop), for a test
         that runs `loop.run(cycles)` itself
+    :param bus: the bus, a CanConfig (default: python-can's in-process `virtual` bus on a channel of
+        its own); `CanConfig(interface='socketcan', channel='vcan0')` puts every frame
+        through the kernel's CAN stack, one SYNC master per bus
     """
 
     def __init__(self, collision=None, scenario=Scenario(), loop=None, drive=None,
-                 encoder=None, heartbeat_cycles=None, limits=None, waiter=None, clock=None):
-        channel = self.channel = f'loop-rig-{next(_channels)}'
-        self.ends = [CanConfig(channel=channel).open() for _ in range(2)]
+                 encoder=None, heartbeat_cycles=None, limits=None, waiter=None, clock=None,
+                 bus=None):
+        self.can = bus or CanConfig(channel=f'loop-rig-{next(_channels)}')
+        self.channel = self.can.channel
+        self.ends = [self.can.open() for _ in range(2)]
         self.plant = Actuator(PlantParams(), scenario, TS_S)
         self.drive = VirtualDrive(DeviceEndpoint(self.ends[1], 1), self.plant,
                                   DriveConfig(**(drive or {})))
@@ -54,14 +59,16 @@ class LoopRig:
         # cycles short.
         config = LoopConfig(**{'mode': 'free_run', 'rate_hz': 1.0 / TS_S,
                                'reply_timeout_s': 0.01, **(loop or {})})
+        encoders = EncoderConfig(**(encoder or {}))
+        params = ControllerParams(ts_s=TS_S)
         self.link = DriveLink(self.ends[0], 1, on_sent=lambda: self.drive.serve_one(0.01),
                               max_missed_cycles=config.max_missed_cycles,
-                              max_status_age_cycles=heartbeat_cycles)
+                              max_status_age_cycles=heartbeat_cycles,
+                              max_step_counts=encoders.max_step_counts(TS_S, params.n))
         self.samples = []
         self.logs = []
-        self.loop = ControlLoop(self.link,
-                                JointController(ControllerParams(ts_s=TS_S), collision),
-                                *EncoderConfig(**(encoder or {})).encoders(), config,
+        self.loop = ControlLoop(self.link, JointController(params, collision),
+                                *encoders.encoders(), config,
                                 publish=self.samples.append,
                                 log=lambda level, text: self.logs.append((level, text)),
                                 limits=limits, **{name: value for name, value in (
@@ -76,7 +83,8 @@ class LoopRig:
     def send_from_peer(self, *messages):
         """Send python-can messages (error frames, say) from a third bus on the channel,
         as another node or the interface would: both ends receive them."""
-        peer = can.Bus(interface='virtual', channel=self.channel, ignore_config=True)
+        peer = can.Bus(interface=self.can.interface, channel=self.channel,
+                       ignore_config=True)
         try:
             for message in messages:
                 peer.send(message)
