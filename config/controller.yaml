@@ -23,6 +23,8 @@ controller:
       heartbeat_timeout_cycles: 500   # no DRIVE_STATUS for this many cycles → fault (0: off)
       max_encoder_disagreement_rad: 0.05  # |θm/n − θl| drifting beyond → fault (0: off)
       max_overrun_cycles: 500 # timer: cycles in a row past their deadline → fault (0: off)
+      boot_cycles: 100        # timer: the drive answers this many cycles in a row, its state
+      boot_timeout_s: 5.0     # known, before the joint is controlled; else fault after this
       publish_every: 1
       expect_sensor: true
       realtime: true          # SCHED_FIFO + mlockall where the OS allows it

@@ -28,7 +28,8 @@ LATENESS_KEYS = ('p50_us', 'p99_us', 'p999_us', 'missed', 'cycles')
 TARGET_KEYS = ('step_us', 'sim_rtf', 'lockstep_hz', 'timer_1000_p99', 'timer_1000_missed',
                'timer_2000_p99', 'timer_2000_missed', 'recorder_msgs_per_s',
                'analyze_msgs_per_s', 'analyze_peak_rss_mb', 'lockstep_ros_hz',
-               'lockstep_ros_2proc_hz', 'demo_s', 'loop_busy_1000_us', 'loop_busy_2000_us')
+               'lockstep_ros_2proc_hz', 'demo_s', 'loop_busy_1000_us', 'loop_busy_2000_us',
+               'rig_timer')
 NOT_AT_TEST_SCALE = ('demo_s',)
 
 
@@ -50,6 +51,20 @@ def report(tmp_path_factory):
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return json.loads(proc.stdout)
+
+
+def test_the_rig_ran_as_processes_next_to_the_bare_echo(report):
+    fig = report['rig_timer']
+    echo, rig = fig['echo'], fig['rig']
+    assert echo['sent'] == round(bench.SCALES['test'].rig_echo_s * 1000)
+    assert 0 <= echo['missed'] <= echo['sent'] and _positive(echo['rtt_p50_us'])
+    assert rig['exit_code'] == 0 and rig['rate_hz'] == 1000.0
+    # The controller ran: past its boot (the drive up), cycles controlled.
+    assert rig['cycles'] > rig['boot_cycles'] >= 100
+    assert 0 <= rig['missed'] <= rig['cycles']
+    assert fig['met'] == (not rig['fault']
+                          and fig['rig_miss_fraction'] <= 2 * fig['echo_miss_fraction'])
+    assert 'rig as processes, 1000 Hz timer' in bench.table(report)
 
 
 def test_no_section_failed(report):

@@ -10,6 +10,7 @@ from tsic_ros.hal.faults import DriveState
 from tsic_ros.hal.transport import (CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_CRTL_ACTIVE,
                                     CAN_ERR_CRTL_RX_PASSIVE, CAN_ERR_CRTL_RX_WARNING,
                                     CAN_ERR_CRTL_TX_WARNING, CAN_ERR_RESTARTED, error_frame)
+from tsic_ros.hal.virtual_drive import InjectConfig
 from tsic_ros.plant.params import Scenario
 from tsic_ros.runtime.control_loop import ResetFault
 from tsic_ros.tools.loop_rig import LoopRig
@@ -220,7 +221,8 @@ def _costed(rig, clock, cost_periods, at_sample=None):
 
 def test_an_overrun_streak_faults_and_the_reset_waits_for_it_to_end(rigs):
     clock = FakeClock()
-    rig = rigs(loop={'mode': 'timer', 'realtime': False, 'max_overrun_cycles': 5},
+    rig = rigs(loop={'mode': 'timer', 'realtime': False, 'boot_cycles': 0,
+                     'max_overrun_cycles': 5},
                clock=clock, waiter=clock.wait_until)
     # A cycle that costs more than a period always overruns; a cheap one right after may
     # overrun once (it starts late), never twice. Cycles 20-22: a streak of 3 or 4, short
@@ -253,7 +255,8 @@ def test_an_overrun_streak_faults_and_the_reset_waits_for_it_to_end(rigs):
 
 def test_overruns_are_counted_but_not_a_fault_when_off(rigs):
     clock = FakeClock()
-    rig = rigs(loop={'mode': 'timer', 'realtime': False, 'max_overrun_cycles': 0},
+    rig = rigs(loop={'mode': 'timer', 'realtime': False, 'boot_cycles': 0,
+                     'max_overrun_cycles': 0},
                clock=clock, waiter=clock.wait_until)
     _costed(rig, clock, lambda n: 1.2)  # every cycle 20 % too long
     rig.loop.run(100)
@@ -261,3 +264,40 @@ def test_overruns_are_counted_but_not_a_fault_when_off(rigs):
     assert rig.loop.stats.overruns == 100 and rig.loop.stats.longest_overrun_streak == 100
     # The skip rule alone would see one cycle in five:
     assert 15 <= rig.loop.stats.missed_deadlines <= 25
+
+
+# -- the wait for the drive at start (timer mode) -------------------------------------------
+
+def test_the_joint_is_controlled_once_the_drive_has_answered_and_said_its_state(rigs):
+    clock = FakeClock()
+    rig = rigs(loop={'mode': 'timer', 'realtime': False, 'boot_cycles': 20},
+               drive={'heartbeat_every': 50}, clock=clock, waiter=clock.wait_until)
+    _costed(rig, clock, lambda n: 0.05)
+    rig.loop.run(80)
+    # The first DRIVE_STATUS comes after the replies of period 50, read with the next
+    # cycle's: 20 answered cycles were not enough.
+    assert rig.loop.stats.boot_cycles == 51
+    assert len(rig.samples) == 29 and not rig.loop.faulted
+    assert rig.drive.state == DriveState.ENABLED  # commanded only after the boot
+    assert ('info', 'drive up after 51 cycles') in rig.logs
+
+
+def test_a_drive_that_does_not_come_up_faults_and_the_reset_retries(rigs):
+    clock = FakeClock()
+    rig = rigs(loop={'mode': 'timer', 'realtime': False, 'boot_cycles': 20,
+                     'boot_timeout_s': 0.1}, clock=clock, waiter=clock.wait_until)
+    rig.drive.inject = InjectConfig(mode='silent')
+    rig.loop.run(100)
+    assert rig.loop.stats.boot_cycles == 100 and rig.loop.faulted
+    assert rig.loop.fault_reason == (
+        'drive did not come up within loop.boot_timeout_s = 0.1 s: 0 cycles in a row '
+        'answered of loop.boot_cycles = 20, no DRIVE_STATUS')
+    assert rig.drive.state == DriveState.DISABLED
+    rig.drive.inject = InjectConfig()
+    ask = ResetFault()
+    rig.loop.submit(ask)
+    rig.loop.run(5)
+    assert ask.ok, ask.reason
+    rig.loop.run(5)
+    assert not rig.loop.faulted, rig.loop.fault_reason
+    assert rig.drive.state == DriveState.ENABLED

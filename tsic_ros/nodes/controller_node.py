@@ -347,7 +347,8 @@ class ControllerNode(Node):
         if loop is not None:
             values['setpoint_joins'] = loop.setpoint_joins
             cfg = loop.config
-            values.update(mode=cfg.mode, rate_hz=cfg.rate_hz, realtime=loop.realtime_status)
+            values.update(mode=cfg.mode, rate_hz=cfg.rate_hz, realtime=loop.realtime_status,
+                          booting=loop.booting)
             values.update(loop.stats.summary(cfg.period_s))
             reflex = loop.controller.collision
             values.update(collisions=reflex.count, collision_reflex=(
@@ -360,6 +361,8 @@ class ControllerNode(Node):
                 level, message = DiagnosticStatus.ERROR, loop.fault_reason
             elif not loop.running:
                 level, message = DiagnosticStatus.WARN, 'loop stopped'
+            elif loop.booting:
+                level, message = DiagnosticStatus.WARN, 'waiting for the drive to come up'
         else:
             level, message = DiagnosticStatus.WARN, 'not active'
         if self._configure_error is not None:  # unconfigured since: that is the news

@@ -4,10 +4,19 @@ It publishes the simulated clock on /clock (one tick per SYNC, so the nodes that
 use_sim_time see simulated time however fast the host is) and the ground truth on
 /tsic/plant/ground_truth, which the controller never reads.
 
+In real time (a process of its own, without use_sim_time) it answers as hardware does
+(issue 11 item 6): nothing on its reply path waits for ROS. The thread that answers the
+bus runs SCHED_FIFO (`realtime`, `priority`, below the controller's loop) and hands each
+period's ground truth and clock to a publisher thread
+(:class:`~tsic_ros.nodes.publisher_thread.PublisherThread`, SCHED_FIFO below it). In
+lockstep (use_sim_time) it publishes in its own thread: nothing there has a deadline, and
+a hand-off could only drop the ground truth a bag must keep.
+
 Faults are injected through the `inject.*` parameters (hal.virtual_drive.InjectConfig),
 live: `ros2 param set /plant inject.mode emcy` makes the drive send an EMCY and fault.
 """
 
+import gc
 import sys
 import threading
 
@@ -25,9 +34,12 @@ from tsic_ros.exceptions import ConfigError, TsicError
 from tsic_ros.hal.device import DeviceEndpoint
 from tsic_ros.hal.virtual_drive import InjectConfig, VirtualDrive
 from tsic_ros.nodes import messages, ros_params
+from tsic_ros.nodes.publisher_thread import PublisherThread
+from tsic_ros.nodes.sample_publisher import MAILBOX_CAPACITY, publisher_priority
 from tsic_ros.plant.actuator import Actuator
-from tsic_ros.runtime import sections
+from tsic_ros.runtime import realtime, sections
 from tsic_ros.runtime.control_loop import LoopConfig
+from tsic_ros.runtime.mailbox import Mailbox
 from tsic_ros.validation import build_dataclass, ranges_of
 
 # This node's parameter sections (built by runtime.sections); `can` and `plant` are fixed
@@ -35,6 +47,17 @@ from tsic_ros.validation import build_dataclass, ranges_of
 SECTIONS = ('can', 'plant', 'scenario', 'drive')
 # The plant's own section, not one of the joint's (runtime.sections): changeable live.
 INJECT = 'inject'
+# The reply path's SCHED_FIFO priority: below the controller's loop (80 by default), which
+# is the bus master, above both nodes' publisher threads.
+PRIORITY = 70
+# The executor (the main thread: parameter services, discovery) this far below it. In real
+# time every thread of the plant runs SCHED_FIFO: a time-shared one preempted while it
+# holds the GIL holds up the reply path until the scheduler comes back to it (priority
+# inversion through the GIL). Measured on this project's 2-core VM, rig as processes at
+# 1 kHz over udp_multicast, 15 s: with the executor time-shared the reply thread stalled
+# 4-18 ms 18 times and the controller latched `drive silent`; with it SCHED_FIFO, twice
+# 4-5 ms and no fault.
+EXECUTOR_BELOW = 40
 
 
 class PlantNode(Node):
@@ -62,6 +85,13 @@ class PlantNode(Node):
         # receive time) needs ~10 ms. Each tick wakes every executor with use_sim_time.
         self.declare_parameter('clock_every', 10, ros_params.descriptor(
             'clock_every', 10, 'publish /clock every N periods (10 ms at 1 kHz)', 1, 100000))
+        self.declare_parameter('realtime', True, ros_params.descriptor(
+            'realtime', True, 'in real time: the thread answering the bus runs SCHED_FIFO '
+            '(where the OS allows it) and mlockall', read_only=True))
+        priority_range = ranges_of(LoopConfig)['priority']
+        self.declare_parameter('priority', PRIORITY, ros_params.descriptor(
+            'priority', PRIORITY, "SCHED_FIFO priority of the bus thread (below the "
+            "controller's loop.priority)", *priority_range, read_only=True))
         self._names = {
             name: ros_params.declare_dataclass(self, name, sections.SECTIONS[name]())
             for name in SECTIONS}
@@ -82,9 +112,22 @@ class PlantNode(Node):
         self.add_post_set_parameters_callback(self._apply)
         self._stop = threading.Event()
         self._thread = None
+        self.realtime_status = 'not applied'
+        self._truth = Mailbox(MAILBOX_CAPACITY)
+        self._publisher = PublisherThread(self, self._truth, self._publish_period,
+                                          'tsic-plant-publisher')
+        self.executor_priority = None
+        """SCHED_FIFO priority for the thread that spins this node, in real time (see
+        EXECUTOR_BELOW; `tsic-plant` applies it to its main thread), else None."""
         if serve_thread:
-            self._thread = threading.Thread(target=self._serve, name='tsic-plant',
-                                            daemon=True)
+            rt = self.get_parameter('realtime').value
+            priority = self.get_parameter('priority').value
+            if not self.get_parameter('use_sim_time').value:
+                self._publisher.start(publisher_priority(priority) if rt else None)
+                if rt:
+                    self.executor_priority = max(1, priority - EXECUTOR_BELOW)
+            self._thread = threading.Thread(target=self._serve, args=(rt and priority,),
+                                            name='tsic-plant', daemon=True)
             self._thread.start()
         self.get_logger().info(f'plant on CAN {self._transport.name} node {joint.can.node_id}, '
                                f'{rate:g} Hz lockstep')
@@ -132,7 +175,9 @@ class PlantNode(Node):
         self.drive.inject = inject
         self._read_rates()
 
-    def _serve(self):
+    def _serve(self, priority):
+        if priority:
+            self.realtime_status = realtime.apply(priority)
         try:
             while not self._stop.is_set():
                 self.drive.serve_one(0.1)
@@ -157,21 +202,40 @@ class PlantNode(Node):
                 raise
 
     def _on_period(self, act):
-        stamp = messages.time_msg(act.t_s)
+        """After each period's replies: its ground truth and clock, published or handed
+        to the publisher thread (in real time)."""
         periods = self.drive.periods
-        if self._clock_every and periods % self._clock_every == 0:
-            self._pub_clock.publish(Clock(clock=stamp))
+        clock = bool(self._clock_every) and periods % self._clock_every == 0
+        truth = None
         if periods % self._publish_every == 0:
-            self._pub_truth.publish(messages.labelled(
-                stamp, topics.GROUND_TRUTH_LABELS,
-                (act.theta_m_rad, act.theta_l_rad, act.omega_l_rad_s, act.tau_ext_nm,
-                 act.tau_contact_nm, act.tau_s_nm)))
+            truth = (act.theta_m_rad, act.theta_l_rad, act.omega_l_rad_s, act.tau_ext_nm,
+                     act.tau_contact_nm, act.tau_s_nm)
+        if not clock and truth is None:
+            return
+        item = (act.t_s, clock, truth)
+        if self._publisher.running:
+            self._truth.put(item)  # full: dropped and counted, never waited for
+        else:
+            self._publish_period(item)
+
+    def _publish_period(self, item):
+        t_s, clock, truth = item
+        stamp = messages.time_msg(t_s)
+        if clock:
+            self._pub_clock.publish(Clock(clock=stamp))
+        if truth is not None:
+            self._pub_truth.publish(messages.labelled(stamp, topics.GROUND_TRUTH_LABELS,
+                                                      truth))
 
     def close(self):
         """Stop answering SYNC and close the bus (idempotent): the drive goes silent."""
         self._stop.set()
         if self._thread is not None:
             self._thread.join(2.0)
+        self._publisher.stop(2.0)
+        if self._truth.dropped:
+            self.get_logger().warn(f'ground truth: {self._truth.dropped} periods dropped '
+                                   'by a full mailbox (the publisher thread fell behind)')
         self._transport.close()
 
     def destroy_node(self):
@@ -197,6 +261,14 @@ def _spin(args):
     try:
         with ros_params.starting_node():
             node = PlantNode()
+        if node.executor_priority is not None:
+            status = realtime.fifo(node.executor_priority)
+            node.get_logger().info(f'real time: bus thread {node.realtime_status}, '
+                                   f'executor {status}')
+            # What start-up made lives for good: out of the collector's sight, so that a
+            # full collection (36-76 ms measured in each node) holds the GIL no longer.
+            gc.collect()
+            gc.freeze()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -12,18 +12,11 @@ Two ways to publish (the controller node picks one at each activation):
   rclpy's `publish` holds the GIL for the whole call (SPEC §9), so the loop thread must
   not run it; a full mailbox drops the new sample and counts it, never waits.
 
-The publisher thread polls the mailbox (:data:`POLL_S`) rather than being woken by each
-put: waking a blocked thread costs the loop thread a cross-CPU wake-up per cycle. It holds
-the GIL for at most about one sample's messages at a time (:data:`BURST_S`, then a real
-sleep), so that the loop, woken :data:`~tsic_ros.runtime.pacing.SPIN_MARGIN_S` before its
-deadline, finds the GIL free again before the deadline. That holds only if the thread
-is not preempted while it holds the GIL: on a loaded host a time-shared thread is, and the
-loop then waits for the GIL until the scheduler comes back to it (priority inversion
-through the GIL). So with the loop's real-time settings the thread runs SCHED_FIFO too,
-below the loop (:func:`publisher_priority`): no time-shared process can then hold up
-the loop through it. (Alternating runs on this project's loaded VM, 1 kHz, p99 lateness:
-0.2–3.3 ms with the thread time-shared, 2 µs–1.8 ms with it SCHED_FIFO, the bare floor
-loop's 2 µs–2.3 ms in the same runs: the host's stalls are of the same order.)
+The thread is a :class:`~tsic_ros.nodes.publisher_thread.PublisherThread` (polled, short
+bursts, SCHED_FIFO below the loop with the loop's real-time settings: see there why).
+(Alternating runs on this project's loaded VM, 1 kHz, p99 lateness: 0.2–3.3 ms with the
+thread time-shared, 2 µs–1.8 ms with it SCHED_FIFO, the bare floor loop's 2 µs–2.3 ms in
+the same runs: the host's stalls are of the same order.)
 
 Each topic has its own rate (:class:`PublishConfig`: every N loop cycles, decided by the
 sample's cycle index, so a decimated topic's stamps lie on an exact grid).
@@ -40,9 +33,6 @@ publishes through the same object, so both measure one code path.
 
 import dataclasses
 import math
-import os
-import threading
-import time
 
 from geometry_msgs.msg import WrenchStamped
 from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -50,24 +40,18 @@ from sensor_msgs.msg import JointState
 
 from tsic_ros import topics
 from tsic_ros.nodes import messages
+from tsic_ros.nodes.publisher_thread import PublisherThread
 from tsic_ros.runtime.mailbox import Mailbox
 from tsic_ros.runtime.publish_config import PublishConfig
 
-__all__ = ['BURST_S', 'MAILBOX_CAPACITY', 'POLL_S', 'PRIORITY_BELOW_LOOP', 'PUBLISHED',
-           'SAMPLE_QOS', 'YIELD_S', 'SamplePublisher', 'publisher_priority']
+__all__ = ['MAILBOX_CAPACITY', 'PRIORITY_BELOW_LOOP', 'PUBLISHED', 'SAMPLE_QOS',
+           'SamplePublisher', 'publisher_priority']
 
 # Reliable with a deep queue: a recorder that keeps up loses no sample.
 SAMPLE_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 # Samples waiting for the publisher thread: ~1 s at 1 kHz, far beyond a hypervisor stall
 # (~90 ms, SPEC §9) or a GIL switch interval (5 ms).
 MAILBOX_CAPACITY = 1024
-# The publisher thread's poll period when the mailbox is empty, s.
-POLL_S = 1e-3
-# The publisher thread publishes samples back to back for at most this long, s, then
-# sleeps (YIELD_S, a real sleep: only a blocked thread hands the GIL over for sure).
-BURST_S = 100e-6
-YIELD_S = 50e-6
-
 # The publisher thread's SCHED_FIFO priority this far below the loop's (the drive, a
 # bench's stand-in for hardware, sits just below the loop).
 PRIORITY_BELOW_LOOP = 20
@@ -115,19 +99,14 @@ class SamplePublisher:
         its rate)."""
         self.messages = dict.fromkeys(PUBLISHED, 0)
         """Messages published per topic."""
-        self.errors = 0
-        """Publishing errors of the thread while ROS was up (logged once)."""
         self._node = node
         self._t0_s = 0.0
         self._period_s = None
         self._ordinal = 0
-        self.realtime_status = 'not applied'
-        """What the publisher thread got of a requested real-time priority."""
         self._templates_for = None
         self._templates = None
-        self._handled = 0  # samples the thread took and handled (never reset, as put_count)
-        self._thread = None
-        self._stopping = False
+        self._worker = PublisherThread(node, self.mailbox, self._publish,
+                                       'tsic-sample-publisher')
         self._joint = node.create_publisher(JointState, topics.JOINT_STATES, SAMPLE_QOS)
         self._sensor = node.create_publisher(WrenchStamped, topics.TORQUE_SENSOR, SAMPLE_QOS)
         self._ext = node.create_publisher(WrenchStamped, topics.EXTERNAL_TORQUE, SAMPLE_QOS)
@@ -142,7 +121,7 @@ class SamplePublisher:
 
         :returns: False if `s` was dropped
         """
-        if self._thread is not None:
+        if self._worker.running:
             return self.mailbox.put(s)
         self.publish_now(s)
         return True
@@ -168,14 +147,23 @@ class SamplePublisher:
     @property
     def threaded(self):
         """True while the publisher thread runs (:meth:`publish` hands off)."""
-        return self._thread is not None
+        return self._worker.running
 
     @property
     def thread_ident(self):
         """The publisher thread's `threading` ident (None when inline): for its CPU clock
         (`time.pthread_getcpuclockid`)."""
-        thread = self._thread
-        return None if thread is None else thread.ident
+        return self._worker.ident
+
+    @property
+    def realtime_status(self):
+        """What the publisher thread got of a requested real-time priority."""
+        return self._worker.realtime_status
+
+    @property
+    def errors(self):
+        """Publishing errors of the thread while ROS was up (logged once)."""
+        return self._worker.errors
 
     def start(self, priority=None):
         """Publish from a daemon thread from now on (idempotent).
@@ -183,13 +171,7 @@ class SamplePublisher:
         :param priority: SCHED_FIFO priority for the thread (None: the creator's policy,
             which it inherits; so call it from a thread without real-time priority).
         """
-        if self._thread is not None:
-            return
-        self._stopping = False
-        self.realtime_status = 'not applied'
-        self._thread = threading.Thread(target=self._run, args=(priority,),
-                                        name='tsic-sample-publisher', daemon=True)
-        self._thread.start()
+        self._worker.start(priority)
 
     def stop(self, timeout_s=5.0):
         """Publish what the mailbox still holds, end the thread and go back to inline
@@ -198,63 +180,14 @@ class SamplePublisher:
 
         :returns: True if the thread ended within `timeout_s` s
         """
-        thread = self._thread
-        if thread is None:
-            return True
-        self._stopping = True
-        self.mailbox.ring()
-        thread.join(timeout_s)
-        ended = not thread.is_alive()
-        if ended:
-            self._thread = None
-        return ended
+        return self._worker.stop(timeout_s)
 
     def flush(self, timeout_s=1.0):
         """Wait until every sample put so far has been handled by the thread.
 
         :returns: True if it was within `timeout_s` s (always True when inline)
         """
-        box = self.mailbox
-        deadline = time.monotonic() + timeout_s
-        while self._thread is not None and self._handled < box.put_count:
-            if time.monotonic() > deadline:
-                return False
-            time.sleep(POLL_S)
-        return True
-
-    def _run(self, priority):
-        if priority is not None:
-            try:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-                self.realtime_status = f'SCHED_FIFO {priority}'
-            except (OSError, AttributeError) as exc:
-                self.realtime_status = f'SCHED_FIFO refused ({exc.__class__.__name__})'
-        box, monotonic, sleep = self.mailbox, time.monotonic, time.sleep
-        take, publish = box.take, self._publish
-        while True:
-            s = take()
-            if s is None:
-                if self._stopping:
-                    return
-                box.wait(POLL_S)
-                continue
-            burst_end = monotonic() + BURST_S
-            while s is not None:
-                try:
-                    publish(s)
-                except Exception as exc:  # noqa: BLE001 - rclpy raises its RCLError
-                    if not self._node.context.ok():
-                        return  # ROS shut down under the loop: stopping, not a fault
-                    self.errors += 1
-                    if self.errors == 1:
-                        self._node.get_logger().error(f'publishing a sample failed: {exc!r}')
-                self._handled += 1
-                if monotonic() > burst_end:
-                    break
-                s = take()
-            if s is not None and len(box):
-                # A backlog: let a loop thread that waits for the GIL have it first.
-                sleep(YIELD_S)
+        return self._worker.flush(timeout_s)
 
     # -- the messages ----------------------------------------------------------------------
 
@@ -299,7 +232,7 @@ class SamplePublisher:
     def diagnostics(self):
         """Flat counters for /diagnostics: how samples leave the loop and what was lost."""
         box = self.mailbox
-        return {'publisher': 'thread' if self._thread is not None else 'inline',
+        return {'publisher': 'thread' if self._worker.running else 'inline',
                 'publisher_realtime': self.realtime_status,
                 'samples_put': box.put_count, 'samples_published': self.published_samples,
                 'samples_dropped': box.dropped, 'samples_waiting': len(box),

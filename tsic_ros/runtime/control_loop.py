@@ -83,6 +83,16 @@ class LoopConfig:
     max_overrun_cycles: int = ranged(MAX_OVERRUN_CYCLES_DEFAULT, 0, 10000000,
                                      'timer mode: cycles in a row past their deadline: '
                                      'fault (0: off)')
+    # Timer mode: before the joint is controlled, SYNC every period with the drive
+    # disabled until it has answered this many cycles in a row and said its state (a
+    # DRIVE_STATUS or EMCY), as a CANopen master waits for a node's boot-up and heartbeat
+    # (ros2_canopen): a drive process still warming up (its first frames took 70 ms here)
+    # is not a silent drive. Lockstep needs none: the plant answers every SYNC.
+    boot_cycles: int = ranged(100, 0, 1000000, 'timer mode: cycles in a row the drive must '
+                              'answer, its state known, before the joint is controlled '
+                              '(0: start at once)')
+    boot_timeout_s: float = ranged(5.0, 0.01, 3600.0, 'timer mode: a drive not up within '
+                                   'this long faults the loop (reset_fault retries)')
     publish_every: int = ranged(1, 1, 100000)
     expect_sensor: bool = True
     realtime: bool = True
@@ -180,6 +190,8 @@ class LoopStats:
         self.longest_overrun_streak = 0
         self.missed_feedback = 0
         self.rejected_commands = 0
+        self.boot_cycles = 0
+        """Timer mode: cycles run before the drive was up (see LoopConfig.boot_cycles)."""
         self.started_wall_s = None
 
     def summary(self, period_s):
@@ -199,6 +211,7 @@ class LoopStats:
             'longest_overrun_streak': self.longest_overrun_streak,
             'missed_feedback': self.missed_feedback,
             'rejected_commands': self.rejected_commands,
+            'boot_cycles': self.boot_cycles,
         }
 
 
@@ -252,6 +265,8 @@ class ControlLoop:
         self._last = None
         self._e0_rad = None
         self._ratio = 1.0
+        self._booting = None  # decided by the first run()
+        self._boot_answered = 0
 
     # -- handoff from ROS callbacks ----------------------------------------------------
 
@@ -315,6 +330,8 @@ class ControlLoop:
         elif not timer:
             self.realtime_status = 'not applied (free_run has no deadlines)'
         stats, stop = self.stats, self._stop
+        if self._booting is None:  # once a loop: a run() after the boot goes on from it
+            self._booting = timer and cfg.boot_cycles > 0
         pacer = Pacer(cfg.period_s, self._waiter, self._clock)
         pacer.start()
         self._pacer = pacer if timer else None
@@ -358,6 +375,9 @@ class ControlLoop:
         result = link.collect(self.config.timeout_s)
         self._last = result
         self._drain_inbox(t_s)
+        if self._booting:
+            self._boot_step(result)
+            return
         if self._fault:
             link.send_torque(0.0, enable=False)
             self._publish_faulted(t_s, result)
@@ -410,6 +430,28 @@ class ControlLoop:
             sensor = result.sensor_torque_nm
             publish(Sample(t_s, p_cmd, v_cmd, theta_m, theta_l, state.omega_l_rad_s, tau,
                            math.nan if sensor is None else sensor, state))
+
+    @property
+    def booting(self):
+        """True while the loop waits for the drive to come up (timer mode)."""
+        return bool(self._booting)
+
+    def _boot_step(self, result):
+        """One cycle of the wait for the drive: its torque off; up, or out of time."""
+        link, cfg, stats = self.link, self.config, self.stats
+        link.send_torque(0.0, enable=False)
+        stats.boot_cycles += 1
+        self._boot_answered = self._boot_answered + 1 if result.feedback_ok else 0
+        if self._boot_answered >= cfg.boot_cycles and link.state is not None:
+            self._booting = False
+            self._log('info', f'drive up after {stats.boot_cycles} cycles')
+        elif stats.boot_cycles >= cfg.boot_timeout_s * cfg.rate_hz:
+            self._booting = False
+            state = 'its state known' if link.state is not None else 'no DRIVE_STATUS'
+            self._enter_fault(
+                f'drive did not come up within loop.boot_timeout_s = {cfg.boot_timeout_s:g}'
+                f' s: {self._boot_answered} cycles in a row answered of loop.boot_cycles = '
+                f'{cfg.boot_cycles}, {state}')
 
     def _fault_of(self, result):
         """Why this cycle's replies (and the bus they came on) are a fault, the encoders

@@ -12,14 +12,18 @@ _MCL_CURRENT = 1
 _MCL_FUTURE = 2
 
 
-def apply(priority, cpu=-1):
-    """Apply to the calling thread; returns a one-line report for diagnostics."""
-    report = []
+def fifo(priority):
+    """SCHED_FIFO at `priority` for the calling thread; returns what it got, one line."""
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-        report.append(f'SCHED_FIFO {priority}')
+        return f'SCHED_FIFO {priority}'
     except (OSError, AttributeError) as exc:
-        report.append(f'SCHED_FIFO refused ({exc.__class__.__name__})')
+        return f'SCHED_FIFO refused ({exc.__class__.__name__})'
+
+
+def apply(priority, cpu=-1):
+    """Apply to the calling thread; returns a one-line report for diagnostics."""
+    report = [fifo(priority)]
     try:
         libc = ctypes.CDLL(ctypes.util.find_library('c') or 'libc.so.6', use_errno=True)
         if libc.mlockall(_MCL_CURRENT | _MCL_FUTURE) == 0:

@@ -20,7 +20,9 @@ one-hour 1 kHz bag; 60 s with --quick), lockstep_ros_hz (section `ros`: the plan
 controller nodes in one process as tsic-demo runs them — InProcessRig, executor, /clock,
 every topic, tsic-recorder subscribed), lockstep_ros_2proc_hz (`ros`: tsic-plant and
 tsic-controller as two processes over udp_multicast, with tsic-recorder), demo_s
-(section `demo`: the whole tsic-demo; not run at test scale). `targets` says which figure
+(section `demo`: the whole tsic-demo; not run at test scale), rig_timer (section `rig`:
+tsic-rig as three processes in timer mode at 1 kHz for 60 s, its missed replies next to a
+bare python-can echo's between two processes in the same run; `bench_rig`). `targets` says which figure
 meets its reference target, `profiles` where the controller, plant and loop time goes
 (cProfile), `details` how each figure was obtained (for the `ros` and `demo` figures the
 CPU time of every process and thread per cycle too, and the calibration loop just before).
@@ -48,7 +50,7 @@ from tsic_ros.exceptions import UsageError
 
 PROG = 'tsic-bench'
 SECTIONS = ('calibration', 'step', 'plant', 'sim', 'lockstep', 'profile', 'timer',
-            'loop_busy', 'recorder', 'analyze', 'ros', 'demo')
+            'loop_busy', 'recorder', 'analyze', 'ros', 'demo', 'rig')
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,6 +82,8 @@ class Scale:
     demo_runs: int           # demo: whole tsic-demo runs (0: not measured)
     loop_busy_s: float       # loop_busy: per rate
     loop_busy_record: bool   # loop_busy: with a recorder process counting the samples
+    rig_echo_s: float = 15.0  # rig: the bare echo's seconds at 1 kHz
+    rig_s: float = 60.0       # rig: tsic-rig's seconds in timer mode at 1 kHz
 
 
 SCALES = {
@@ -88,12 +92,13 @@ SCALES = {
                   2.0, 10, 1.0, 3.0, 3, 10.0, True),
     'quick': Scale('quick', 11, 200_000, 2.0, 3, 1, 5, 0.5, 5_000, 10_000, 5.0, 1.0, 0.5,
                    300, (4000, 10000, 20000, 40000, 0), 2.0, 1.0, 60.0,
-                   1.0, 5, 1.0, 2.0, 1, 3.0, True),
+                   1.0, 5, 1.0, 2.0, 1, 3.0, True, rig_echo_s=5.0, rig_s=20.0),
     'test': Scale('test', 3, 20_000, 0.2, 1, 1, 2, 0.05, 400, 500, 0.2, 0.1, 0.05,
                   20, (2000, 0), 0.3, 0.3, 1.0,
-                  0.3, 3, 0.5, 0.3, 0, 0.3, False),
+                  0.3, 3, 0.5, 0.3, 0, 0.3, False, rig_echo_s=1.0, rig_s=5.0),
 }
 TIMER_RATES = (1000, 2000)
+RIG_RATE_HZ = 1000.0
 TARGETS = {
     'step_us': 5.0, 'sim_rtf': 20.0, 'loop_busy_us': 30.0, 'lockstep_hz': 5000.0, 'timer_p99_margin_us': 50.0,
     'timer_missed_margin': 0.001, 'recorder_msgs_per_s': 20000.0,
@@ -191,7 +196,8 @@ def run(scale, sections=SECTIONS, timer_s=None, analyze_s=None, workdir=None,
               'plant_step_us': None, 'sim_rtf': None, 'lockstep_hz': None, 'timer': None,
               'recorder_msgs_per_s': None, 'analyze_msgs_per_s': None,
               'analyze_peak_rss_mb': None, 'lockstep_ros_hz': None,
-              'lockstep_ros_2proc_hz': None, 'demo_s': None, 'loop_busy_us': None}
+              'lockstep_ros_2proc_hz': None, 'demo_s': None, 'loop_busy_us': None,
+              'rig_timer': None}
     details, profiles, errors = {}, {}, {}
     env = _ros_env()
     cpu0, t0 = _cpu_times(), time.monotonic()
@@ -332,6 +338,14 @@ def run(scale, sections=SECTIONS, timer_s=None, analyze_s=None, workdir=None,
                                                                    scale.demo_runs)
         details['demo']['calibration_ns_before'] = speed
 
+    def rig():
+        from tsic_ros.tools import bench_rig
+        speed = host_speed()
+        measured = bench_rig.measure(RIG_RATE_HZ, scale.rig_echo_s, scale.rig_s, env)
+        result['rig_timer'] = measured.as_dict()
+        details['rig'] = {'method': bench_rig.__doc__.split('\n\n')[0].replace('\n', ' '),
+                          'calibration_ns_before': speed}
+
     try:
         section('calibration', calibrate)
         section('step', step)
@@ -345,6 +359,7 @@ def run(scale, sections=SECTIONS, timer_s=None, analyze_s=None, workdir=None,
         section('analyze', analyze)
         section('ros', ros)
         section('demo', demo)
+        section('rig', rig)
         if 'calibration' in sections and not errors.get('calibration'):
             section('calibration', calibrate)  # again at the end: the load changes
             details['calibration'] = {'samples': len(calibration),
@@ -422,6 +437,12 @@ def targets(result):
     med = (result.get('demo_s') or {}).get('median')
     out['demo_s'] = _target(f'median <= {t["demo_s"]:g} s', med,
                             med is not None and med <= t['demo_s'])
+    rig = result.get('rig_timer')
+    out['rig_timer'] = _target('no fault; missed <= 2 x the echo\'s (fractions)',
+                               None if rig is None else rig['rig_miss_fraction'],
+                               rig is not None and rig['met'])
+    if rig is not None:
+        out['rig_timer']['limit'] = 2.0 * rig['echo_miss_fraction']
     for rate in TIMER_RATES:
         med = ((result.get('loop_busy_us') or {}).get(str(rate)) or {}).get('median_us')
         out[f'loop_busy_{rate}_us'] = _target(f'median <= {t["loop_busy_us"]:g} us', med,
@@ -469,6 +490,15 @@ def table(result):
     row('nodes, 2 processes (udp)', result.get('lockstep_ros_2proc_hz'), 'Hz',
         'lockstep_ros_2proc_hz')
     row('tsic-demo, whole', result.get('demo_s'), 's', 'demo_s')
+    rig = result.get('rig_timer')
+    if rig is not None:
+        r, e = rig['rig'], rig['echo']
+        lines.append(
+            f'  rig as processes, {r["rate_hz"]:g} Hz timer, {r["duration_s"]:g} s: missed '
+            f'{r["missed"]}/{r["cycles"] - r["boot_cycles"]}, fault: {r["fault"] or "none"}; '
+            f'bare echo {e["missed"]}/{e["sent"]} (longest run {e["longest_miss_streak"]}, '
+            f'round trip p50 {_num(e["rtt_p50_us"])} us, p99 {_num(e["rtt_p99_us"])} us)   '
+            f'{_verdict(tg["rig_timer"])}')
     lines.extend(_ros_lines(result.get('details') or {}))
     lines.append('')
     timer = result.get('timer') or {}

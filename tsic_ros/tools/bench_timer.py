@@ -510,7 +510,7 @@ def loop_busy_figures(rates=(1000, 2000), duration_s=10.0, realtime_on=True, dom
     import rclpy
 
     from tsic_ros import topics
-    from tsic_ros.nodes import sample_publisher
+    from tsic_ros.nodes import publisher_thread, sample_publisher
     from tsic_ros.runtime import realtime
     from tsic_ros.runtime.control_loop import LoopConfig
 
@@ -529,7 +529,7 @@ def loop_busy_figures(rates=(1000, 2000), duration_s=10.0, realtime_on=True, dom
     figures = {}
     details = {'method': BUSY_METHOD, 'duration_s_each': duration_s, 'warmup_s': warmup_s,
                'target': 'median <= 30 us', 'publisher': {
-                   'poll_s': sample_publisher.POLL_S, 'burst_s': sample_publisher.BURST_S,
+                   'poll_s': publisher_thread.POLL_S, 'burst_s': publisher_thread.BURST_S,
                    'mailbox_capacity': samples.mailbox.capacity}}
     calibration = [_calibration_cpu_ns()]
     try:

@@ -102,7 +102,7 @@ SCENARIOS = (
     FaultScenario('pushed beyond hard limit', rig={'limits': _ROOM},
                   scenario_at_inject=_PUSHED, scenario_at_clear=_HELD, recovers=False),
     FaultScenario('loop overrun streak', timed=True, rig={'loop': {
-        'mode': 'timer', 'realtime': False, 'max_overrun_cycles': 100}}),
+        'mode': 'timer', 'realtime': False, 'boot_cycles': 0, 'max_overrun_cycles': 100}}),
 )
 
 

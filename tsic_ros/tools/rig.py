@@ -71,6 +71,10 @@ SPIN_S = 0.05
 # Start order; stopped in STOP_ORDER: the controller first (its last frames disable the
 # drive), then the recorder (it takes what is in flight) with the plant.
 NODES = ('plant', 'recorder', 'controller')
+# The controller's figures said at the end (`controller at the end: key value, ...`).
+SUMMARY_KEYS = ('cycles', 'boot_cycles', 'missed_feedback', 'feedback_missed', 'stale',
+                'deadline_misses', 'lateness_p99_us', 'lateness_max_us', 'overruns',
+                'longest_overrun_streak')
 STOP_ORDER = ('controller', 'recorder', 'plant')
 
 
@@ -317,6 +321,8 @@ class Rig:
         self.codes = {}
         self.stop_reason = None
         self.fault = None
+        self.controller_values = {}
+        """The controller's last /diagnostics values (key → text)."""
         self._out = threading.Lock()
         self._context = None
         self._probe = None
@@ -360,6 +366,7 @@ class Rig:
                 continue
             level = status.level[0] if isinstance(status.level, bytes) else int(status.level)
             values = {kv.key: kv.value for kv in status.values}
+            self.controller_values = values
             if level >= 2 and status.message != self.fault:
                 self.fault = status.message
                 # What the loop saw so far: whether the host or the bus held it up.
@@ -370,6 +377,15 @@ class Rig:
                          'until deactivated and activated again', sys.stderr)
             elif level < 2:
                 self.fault = None
+
+    def say_summary(self):
+        """One line of the controller's last /diagnostics (1 Hz, so up to 1 s old): its
+        cycles and what it missed, and its fault, if any."""
+        values = self.controller_values
+        shown = [f'{key} {values[key]}' for key in SUMMARY_KEYS if key in values]
+        if shown:
+            self.say(f'controller at the end: {", ".join(shown)}; '
+                     f'fault: {self.fault or "none"}')
 
     def call(self, service, srv_type, request):
         """Call a service of a child once it is there; its response, or None when a stop
@@ -564,6 +580,7 @@ def run(args):
         # as cutting it short would leave the bag unclosed.
         if rig.stop_reason is not None and failed is None:
             rig.say(f'stopping ({rig.stop_reason})')
+            rig.say_summary()
         codes = rig.stop_all()
         rig.close_probe()
     rig.say('stopped: ' + ', '.join(f'{name} {describe_exit(codes[name])}'

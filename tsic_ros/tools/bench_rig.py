@@ -1,0 +1,243 @@
+"""`rig_timer` (tsic-bench section `rig`): the rig as processes in timer mode, next to a
+bare python-can echo between two processes measured in the same run (issue 11 item 6).
+
+1. The echo: this process sends a frame every period at absolute deadlines (the loop's
+   :class:`~tsic_ros.runtime.pacing.Pacer`) on python-can's `udp_multicast` bus, on an
+   interface-local group and a port of its own (SPEC §9); a child process answers each
+   one; a reply that is not back within 0.6 period (the controller's reply timeout) is a
+   miss. Both run SCHED_FIFO where the OS allows it (80 and 70, as the controller's loop
+   and the plant's bus thread), nothing else: no ROS, no codec, no plant.
+2. The rig: `tsic-rig --duration S --rate R` (plant, recorder and controller as three
+   processes on udp_multicast, the controller in timer mode), its `controller at the
+   end:` line read back: the loop's missed replies (`missed_feedback`, cycles it ran
+   without a current FEEDBACK, its boot excluded) and whether it faulted.
+
+The figure compares the miss fractions: the rig's should be at most twice the echo's
+(the issue's target), and the rig must end without a fault.
+"""
+
+import dataclasses
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+
+__all__ = ['EchoResult', 'RigRun', 'RigTimer', 'measure', 'run_echo', 'run_rig']
+
+ECHO_ID = 0x7E0
+REPLY_ID = 0x7E1
+REPLY_TIMEOUT_PERIODS = 0.6
+ECHO_PRIORITY = 80
+SERVER_PRIORITY = 70
+_SUMMARY = re.compile(r'controller at the end: (.*); fault: (.*)$', re.MULTILINE)
+
+
+@dataclasses.dataclass(frozen=True)
+class EchoResult:
+    """The bare echo: frames sent, replies missed, the longest run of misses, round trip."""
+
+    rate_hz: float
+    sent: int
+    missed: int
+    longest_miss_streak: int
+    rtt_p50_us: float
+    rtt_p99_us: float
+
+    @property
+    def miss_fraction(self):
+        return self.missed / self.sent if self.sent else float('nan')
+
+
+@dataclasses.dataclass(frozen=True)
+class RigRun:
+    """The rig's controller at the end of a run (its /diagnostics, up to 1 s old)."""
+
+    rate_hz: float
+    duration_s: float
+    cycles: int
+    boot_cycles: int
+    missed: int
+    fault: str
+    """The fault's reason, '' for none."""
+    lateness_p99_us: float
+    exit_code: int
+
+    @property
+    def miss_fraction(self):
+        controlled = self.cycles - self.boot_cycles
+        return self.missed / controlled if controlled > 0 else float('nan')
+
+
+@dataclasses.dataclass(frozen=True)
+class RigTimer:
+    """Both, and whether the rig met the target."""
+
+    echo: EchoResult
+    rig: RigRun
+
+    @property
+    def ratio(self):
+        """The rig's miss fraction over the echo's (inf when the echo missed none)."""
+        echo = self.echo.miss_fraction
+        rig = self.rig.miss_fraction
+        if echo == 0:
+            return 0.0 if rig == 0 else float('inf')
+        return rig / echo
+
+    @property
+    def met(self):
+        """No fault, and the rig's miss fraction at most twice the echo's."""
+        return (not self.rig.fault and self.rig.exit_code == 0
+                and self.rig.miss_fraction <= 2.0 * self.echo.miss_fraction)
+
+    def as_dict(self):
+        return {'echo': dataclasses.asdict(self.echo), 'rig': dataclasses.asdict(self.rig),
+                'echo_miss_fraction': self.echo.miss_fraction,
+                'rig_miss_fraction': self.rig.miss_fraction, 'ratio': self.ratio,
+                'met': self.met}
+
+
+def _fifo(priority):
+    from tsic_ros.runtime import realtime
+
+    return realtime.fifo(priority)
+
+
+def _bus(group, port):
+    import can
+
+    return can.Bus(interface='udp_multicast', channel=group, port=port, ignore_config=True)
+
+
+def serve_echo(group, port, duration_s):
+    """The echo's far end (a child process): answer every ECHO_ID frame with REPLY_ID."""
+    import can
+
+    _fifo(SERVER_PRIORITY)
+    bus = _bus(group, port)
+    end = time.monotonic() + duration_s
+    try:
+        while time.monotonic() < end:
+            msg = bus.recv(0.1)
+            if msg is not None and msg.arbitration_id == ECHO_ID:
+                bus.send(can.Message(arbitration_id=REPLY_ID, data=msg.data,
+                                     is_extended_id=False))
+    finally:
+        bus.shutdown()
+
+
+def run_echo(rate_hz, duration_s):
+    """The bare echo at `rate_hz` for `duration_s` s (after the far end first answered).
+
+    :raises RuntimeError: when the far end never answers.
+    """
+    import can
+
+    from tsic_ros.runtime.pacing import Pacer
+    from tsic_ros.tools.rig import free_port, multicast_group
+
+    group, port = multicast_group(), free_port()
+    child = subprocess.Popen([sys.executable, '-m', 'tsic_ros.tools.bench_rig', 'serve',
+                              group, str(port), str(duration_s + 30.0)])
+    bus = _bus(group, port)
+    period = 1.0 / rate_hz
+    timeout = REPLY_TIMEOUT_PERIODS * period
+    try:
+        deadline = time.monotonic() + 20.0
+        while True:  # until the far end is up and answers
+            bus.send(can.Message(arbitration_id=ECHO_ID, data=b'\xff\xff',
+                                 is_extended_id=False))
+            msg = bus.recv(0.1)
+            if msg is not None and msg.arbitration_id == REPLY_ID:
+                break
+            if time.monotonic() > deadline or child.poll() is not None:
+                raise RuntimeError('the echo process did not answer')
+        # In a thread of its own: SCHED_FIFO is per thread, and a process this one starts
+        # later (tsic-rig) would inherit it from the main thread.
+        cycles = int(round(duration_s * rate_hz))
+        out = []
+        worker = threading.Thread(target=lambda: out.append(
+            _echo_cycles(bus, Pacer(period), cycles, timeout)))
+        worker.start()
+        worker.join()
+        rtts, missed, longest = out[0]
+    finally:
+        bus.shutdown()
+        child.terminate()
+        child.wait(10.0)
+    rtts.sort()
+
+    def pct(q):
+        return rtts[min(len(rtts) - 1, int(q * len(rtts)))] * 1e6 if rtts else float('nan')
+
+    return EchoResult(rate_hz, cycles, missed, longest, pct(0.5), pct(0.99))
+
+
+def _echo_cycles(bus, pacer, cycles, timeout):
+    """The echo's cycles, SCHED_FIFO: (round trips in s, missed, longest miss streak)."""
+    import can
+
+    _fifo(ECHO_PRIORITY)
+    pacer.start()
+    rtts, missed, streak, longest = [], 0, 0, 0
+    for _ in range(cycles):
+        k, _late = pacer.wait_next()
+        data = (k & 0xFFFF).to_bytes(2, 'little')
+        sent = time.perf_counter()
+        bus.send(can.Message(arbitration_id=ECHO_ID, data=data, is_extended_id=False))
+        got = None
+        while True:
+            left = sent + timeout - time.perf_counter()
+            msg = bus.recv(max(0.0, left))
+            if msg is None:
+                break
+            if msg.arbitration_id == REPLY_ID and bytes(msg.data) == data:
+                got = time.perf_counter() - sent
+                break
+        if got is None:
+            missed += 1
+            streak += 1
+            longest = max(longest, streak)
+        else:
+            rtts.append(got)
+            streak = 0
+        pacer.end_cycle()
+    return rtts, missed, longest
+
+
+def run_rig(rate_hz, duration_s, env=None):
+    """`tsic-rig --duration duration_s --rate rate_hz` (timer mode) and its end figures.
+
+    :raises RuntimeError: when the rig printed no `controller at the end:` line.
+    """
+    from tsic_ros.tools.rig import executable
+
+    with tempfile.TemporaryDirectory(prefix='tsic_bench_rig_') as out:
+        proc = subprocess.run(
+            executable('rig') + ['--duration', f'{duration_s:g}', '--rate', f'{rate_hz:g}',
+                                 '--out', out, '--log-level', 'warn'],
+            capture_output=True, text=True, env=env, timeout=duration_s + 180.0)
+    found = _SUMMARY.search(proc.stdout)
+    if found is None:
+        raise RuntimeError('tsic-rig printed no "controller at the end" line: '
+                           + (proc.stderr.strip().splitlines() or ['(nothing)'])[-1])
+    values = dict(item.split(' ', 1) for item in found.group(1).split(', '))
+    fault = '' if found.group(2) == 'none' else found.group(2)
+    return RigRun(rate_hz, duration_s, int(values.get('cycles', 0)),
+                  int(values.get('boot_cycles', 0)), int(values.get('missed_feedback', 0)),
+                  fault, float(values.get('lateness_p99_us', 'nan')), proc.returncode)
+
+
+def measure(rate_hz=1000.0, echo_s=15.0, rig_s=60.0, env=None):
+    """The echo, then the rig, at `rate_hz`: a :class:`RigTimer`."""
+    return RigTimer(run_echo(rate_hz, echo_s), run_rig(rate_hz, rig_s, env))
+
+
+if __name__ == '__main__':
+    if len(sys.argv) == 5 and sys.argv[1] == 'serve':
+        serve_echo(sys.argv[2], int(sys.argv[3]), float(sys.argv[4]))
+    else:
+        sys.exit(f'usage: {os.path.basename(sys.argv[0])} serve GROUP PORT SECONDS')
