@@ -5,7 +5,7 @@ from setuptools import find_packages, setup
 
 package_name = 'tsic_ros'
 executables = ['controller', 'plant', 'recorder', 'analyze', 'experiment', 'demo', 'bench',
-               'move', 'rig', 'calibrate']
+               'move', 'rig', 'calibrate', 'flood']
 # colcon builds a ROS workspace with `setup.py install` or `setup.py develop`, and
 # setup.cfg puts the scripts in lib/tsic_ros, where `ros2 run tsic_ros NAME` looks: there
 # they keep the ROS names. pip (a wheel, editable or not: `make setup`) puts them on the

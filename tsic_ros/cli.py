@@ -19,6 +19,7 @@ _ENTRIES = {
     'move': 'tsic_ros.nodes.move_cli',
     'rig': 'tsic_ros.tools.rig',
     'calibrate': 'tsic_ros.tools.calibrate',
+    'flood': 'tsic_ros.tools.flood',
 }
 
 
@@ -81,3 +82,7 @@ def rig():
 
 def calibrate():
     return _run('calibrate')
+
+
+def flood():
+    return _run('flood')

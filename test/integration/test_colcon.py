@@ -28,7 +28,7 @@ VENV_BIN = os.path.dirname(sys.executable)
 PACKAGE = 'tsic_ros'
 SOURCES = ['package.xml', 'setup.py', 'setup.cfg', 'resource', 'tsic_ros', 'config', 'hw']
 EXECUTABLES = ['controller', 'plant', 'recorder', 'analyze', 'experiment', 'demo', 'bench',
-               'move', 'rig', 'calibrate']
+               'move', 'rig', 'calibrate', 'flood']
 BUILD_TIMEOUT_S = 300
 DOMAIN_ID = 150 + os.getpid() % 80  # 150..229: apart from test_recorder's 1..101
 

@@ -1,0 +1,397 @@
+"""`tsic-flood`: random CAN frames on a bus at a set bus load, for a set time (issue 11, 8).
+
+    tsic-flood [--interface socketcan|udp_multicast|virtual] [--channel CH] [--port P]
+               [--load FRACTION] [--bitrate BIT/S] [--duration-s S]
+               [--own-ids FRACTION] [--node-id N] [--seed N] [--json]
+
+A share `--own-ids` of the frames is on the contract's own ids of node `--node-id` (SYNC,
+FEEDBACK, TORQUE_SENSOR, TORQUE_CMD, DRIVE_STATUS, EMCY, one of them at random) with a
+random payload of the length the contract gives it; the rest have a random 11-bit id
+(any of the 2048, so now and then a contract id too), a random length 0..8 and a random
+payload. `--seed` fixes the sequence of frames, whatever the timing.
+
+The load is a share of `--bitrate` (default 1 Mbit/s): each frame takes its worst-case
+length in bits on a classical CAN bus (:func:`frame_bits`), and frame k is due when the
+bits of the frames before it fill `load x bitrate` bit/s. Python cannot sleep 125 us
+reliably (SPEC section 9: `time.sleep` overshoots by 60-90 us, a shared VM stalls for up
+to ~90 ms), so the flooder sleeps to 1 ms ticks and sends every frame due by then in a
+batch; after a stall it catches up at most MAX_BACKLOG_S of frames (a real controller's
+queue would not hold more) and counts the time it skipped. The summary says what it
+achieved: frames sent, rate, load against the bitrate, send failures.
+
+vcan and udp_multicast have no bitrate and no arbitration: the load is then what a real
+bus at `--bitrate` would carry, and a sender that cannot keep up (`--load 1` in the QEMU
+guest) sends back to back, as fast as it can; the achieved rate says how fast that was.
+
+udp_multicast: `--channel` must be an interface-local IPv6 group (ff11::/16, as
+`tsic-rig` uses), so that no frame leaves the host. Exit status: 0 after the flood, 1 if
+no frame could be sent, 2 on bad input (one line naming the option), 130 on Ctrl-C (the
+summary of what was sent is still printed).
+"""
+
+import argparse
+import dataclasses
+import json
+import math
+import random
+import sys
+import time
+from typing import Dict, Iterator, NamedTuple, Tuple
+
+from tsic_ros.console import ArgumentParser, EXIT_INTERRUPTED, run_cli
+from tsic_ros.exceptions import TransportError
+from tsic_ros.hal import codec
+from tsic_ros.hal.codec import Kind
+
+__all__ = ['DEFAULT_BITRATE', 'FloodConfig', 'FloodFrame', 'FloodResult', 'FrameSource',
+           'INTERFACES', 'MAX_BACKLOG_S', 'PROG', 'TICK_S', 'flood', 'format_summary',
+           'frame_bits', 'main', 'mean_frame_bits', 'nominal_rate_hz', 'open_bus',
+           'own_frame_ids', 'parse_args']
+
+PROG = 'tsic-flood'
+INTERFACES = ('socketcan', 'udp_multicast', 'virtual')
+DEFAULT_BITRATE = 1_000_000
+TICK_S = 1e-3
+"""The pacing grid, s: frames due by a tick go out together at that tick."""
+MAX_BACKLOG_S = 0.010
+"""At most this much schedule is caught up after a stall, s; the rest is skipped."""
+EXIT_NOTHING_SENT = 1
+MAX_DLC = 8
+ID_COUNT = 0x800  # 11-bit identifiers
+
+
+# -- frame length and rate ----------------------------------------------------------------
+
+def frame_bits(dlc: int) -> int:
+    """Worst-case length of a classical CAN data frame with an 11-bit id, bits.
+
+    From K. Tindell, A. Burns, A. Wellings, "Calculating Controller Area Network (CAN)
+    message response times", Control Eng. Practice 3(8), 1995, as corrected in R. Davis,
+    A. Burns, R. Bril, J. Lukkien, "Controller Area Network (CAN) schedulability analysis:
+    refuted, revisited and revised", Real-Time Systems 35(3), 2007, eq. (1):
+    `8·s + g + 13 + floor((g + 8·s − 1) / 4)` with g = 34 for standard ids.
+    The 34 + 8·s bits from SOF to the CRC (SOF 1, id 11, RTR 1, IDE 1, r0 1, DLC 4, data
+    8·s, CRC 15) are stuffed, worst case one bit after every 4 after the first 5; the
+    13 after them are not (CRC delimiter 1, ACK slot 1, ACK delimiter 1, EOF 7, IFS 3).
+    0 bytes: 55 bits, 8 bytes: 135 bits.
+
+    :param dlc: data bytes, 0..8
+    """
+    if isinstance(dlc, bool) or not isinstance(dlc, int) or not 0 <= dlc <= MAX_DLC:
+        raise ValueError(f'dlc {dlc!r} is not an integer in 0..{MAX_DLC}')
+    stuffed = 34 + 8 * dlc
+    return stuffed + 13 + (stuffed - 1) // 4
+
+
+_BITS = tuple(frame_bits(n) for n in range(MAX_DLC + 1))
+
+
+def own_frame_ids(node_id: int) -> Tuple[Tuple[int, int], ...]:
+    """(arbitration id, DLC) of every message of the contract for node `node_id`.
+
+    :raises ConfigError: for an invalid node id.
+    """
+    return tuple((codec.frame_id(kind, node_id), codec.DLC[kind]) for kind in Kind)
+
+
+def mean_frame_bits(own_ids: float, node_id: int = 1) -> float:
+    """Expected worst-case bits per frame of the mix: own ids (each kind equally likely,
+    its DLC) with probability `own_ids`, else a length uniform in 0..8."""
+    own = own_frame_ids(node_id)
+    own_bits = sum(_BITS[dlc] for _, dlc in own) / len(own)
+    other_bits = sum(_BITS) / len(_BITS)
+    return own_ids * own_bits + (1.0 - own_ids) * other_bits
+
+
+def nominal_rate_hz(load: float, bitrate: int, own_ids: float, node_id: int = 1) -> float:
+    """Frames per second of `load` (a share of `bitrate`, bit/s): load·bitrate / bits per
+    frame, with the mix's expected worst-case frame length (:func:`mean_frame_bits`)."""
+    return load * bitrate / mean_frame_bits(own_ids, node_id)
+
+
+# -- the frames ---------------------------------------------------------------------------
+
+class FloodFrame(NamedTuple):
+    """One random frame: its 11-bit id, its data and whether it is one of the own ids."""
+
+    arbitration_id: int
+    data: bytes
+    own: bool
+
+    @property
+    def bits(self) -> int:
+        """Worst-case length on the bus, bits (:func:`frame_bits`)."""
+        return _BITS[len(self.data)]
+
+
+class FrameSource:
+    """The flood's frames, the same sequence for the same seed, node id and mix.
+
+    :param node_id: the node whose contract ids get the share `own_ids`
+    :param own_ids: share of frames on those ids, 0..1
+    :param seed: seed of the sequence
+    """
+
+    def __init__(self, node_id: int = 1, own_ids: float = 0.5, seed: int = 0) -> None:
+        self.own = own_frame_ids(node_id)
+        self.own_ids = own_ids
+        self._rng = random.Random(seed)
+
+    def next_frame(self) -> FloodFrame:
+        rng = self._rng
+        if rng.random() < self.own_ids:
+            arbitration_id, length = self.own[rng.randrange(len(self.own))]
+            return FloodFrame(arbitration_id, rng.randbytes(length), True)
+        length = rng.randrange(MAX_DLC + 1)
+        return FloodFrame(rng.randrange(ID_COUNT), rng.randbytes(length), False)
+
+    def __iter__(self) -> Iterator[FloodFrame]:
+        while True:
+            yield self.next_frame()
+
+
+# -- configuration and result -------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class FloodConfig:
+    """What to flood with: load (share of `bitrate`, bit/s), `duration_s` (s), the share
+    of own ids of `node_id`, the seed."""
+
+    load: float = 0.1
+    bitrate: int = DEFAULT_BITRATE
+    duration_s: float = 5.0
+    own_ids: float = 0.5
+    node_id: int = 1
+    seed: int = 0
+
+    @property
+    def bits_per_s(self) -> float:
+        return self.load * self.bitrate
+
+    @property
+    def nominal_rate_hz(self) -> float:
+        """Frames/s the load means for this mix (:func:`nominal_rate_hz`)."""
+        return nominal_rate_hz(self.load, self.bitrate, self.own_ids, self.node_id)
+
+
+@dataclasses.dataclass(frozen=True)
+class FloodResult:
+    """What a flood achieved (rates per wall second of `elapsed_s`)."""
+
+    frames_sent: int
+    own_frames: int
+    """Of them, on the contract's own ids of the node."""
+    send_failures: int
+    bits_sent: int
+    """Their worst-case length, bits."""
+    elapsed_s: float
+    skipped_s: float
+    """Schedule given up after stalls longer than MAX_BACKLOG_S, s."""
+    bitrate: int
+    target_load: float
+    target_rate_hz: float
+    interrupted: bool = False
+
+    @property
+    def rate_hz(self) -> float:
+        """Frames sent per second."""
+        return self.frames_sent / self.elapsed_s if self.elapsed_s > 0 else 0.0
+
+    @property
+    def load(self) -> float:
+        """Bits sent per second over the bitrate: the bus load they make at `bitrate`."""
+        return self.bits_sent / self.elapsed_s / self.bitrate if self.elapsed_s > 0 else 0.0
+
+    def as_dict(self) -> Dict[str, object]:
+        out = dataclasses.asdict(self)
+        out.update(rate_hz=self.rate_hz, load=self.load)
+        return out
+
+
+def format_summary(result: FloodResult) -> str:
+    """The one-line summary."""
+    r = result
+    line = (f'{PROG}: {r.frames_sent} frames ({r.own_frames} on own ids) in '
+            f'{r.elapsed_s:.2f} s: {r.rate_hz:.0f} frames/s (target {r.target_rate_hz:.0f}), '
+            f'load {100 * r.load:.1f} % of {r.bitrate / 1e6:g} Mbit/s (target '
+            f'{100 * r.target_load:.1f} %), {r.send_failures} send failures')
+    if r.skipped_s > 0:
+        line += f', {r.skipped_s:.3f} s of schedule skipped after stalls'
+    return line + (', interrupted' if r.interrupted else '')
+
+
+# -- the flood ----------------------------------------------------------------------------
+
+def flood(bus, config: FloodConfig, clock=time.monotonic, sleep=time.sleep) -> FloodResult:
+    """Send `config`'s frames on the python-can `bus` for `config.duration_s`, paced.
+
+    Frame k is due at t0 + (bits of frames 0..k−1) / (load·bitrate); the sender sleeps to
+    the 1 ms tick at or after the next due frame and sends every frame due by then. It
+    does not spin to the deadline: the CPU it would burn belongs to the nodes it floods.
+    A KeyboardInterrupt ends the flood early (`interrupted`).
+
+    :param bus: an open :class:`can.BusABC`
+    :param clock: s, monotonic; :param sleep: callable(s) (both injectable for tests)
+    """
+    import can
+
+    errors = (can.CanError, OSError, ValueError)
+    source = FrameSource(config.node_id, config.own_ids, config.seed)
+    bits_per_s = config.bits_per_s
+    backlog_bits = MAX_BACKLOG_S * bits_per_s
+    sent = own = failures = bits = 0
+    scheduled = 0.0  # bits of the frames handed out so far, on the schedule
+    skipped_s = 0.0
+    interrupted = False
+    t0 = clock()
+    end = t0 + config.duration_s
+    now = t0
+    try:
+        while True:
+            now = clock()
+            if now >= end:
+                break
+            due = (now - t0) * bits_per_s
+            # A thousandth of a bit: the float round trip bits -> s -> bits must not leave
+            # a frame due at a tick undue after the sleep to that tick.
+            if scheduled > due + 1e-3:
+                # Sleep to the tick at or after the next frame's time, never past the end.
+                t_next = t0 + scheduled / bits_per_s
+                tick = t0 + math.ceil((t_next - t0) / TICK_S - 1e-9) * TICK_S
+                sleep(max(0.0, min(max(tick, t_next), end) - now))
+                continue
+            if due - scheduled > backlog_bits:
+                skipped_s += (due - scheduled - backlog_bits) / bits_per_s
+                scheduled = due - backlog_bits
+            # One frame, then the clock again: the frames due by this tick go out back to
+            # back, and a sender slower than the load still stops at the end.
+            frame = source.next_frame()
+            scheduled += frame.bits
+            try:
+                bus.send(can.Message(arbitration_id=frame.arbitration_id, data=frame.data,
+                                     is_extended_id=False), timeout=0)
+            except errors:
+                failures += 1
+            else:
+                sent += 1
+                own += frame.own
+                bits += frame.bits
+    except KeyboardInterrupt:
+        interrupted = True
+        now = clock()
+    return FloodResult(frames_sent=sent, own_frames=own, send_failures=failures,
+                       bits_sent=bits, elapsed_s=max(0.0, min(now, end) - t0),
+                       skipped_s=skipped_s, bitrate=config.bitrate,
+                       target_load=config.load, target_rate_hz=config.nominal_rate_hz,
+                       interrupted=interrupted)
+
+
+def open_bus(interface: str, channel: str, port: int = 0):
+    """Open a python-can bus (its config files ignored, as the nodes do).
+
+    :raises TransportError: if it cannot be opened, naming interface and channel.
+    """
+    import can
+
+    kwargs = {'port': port} if port else {}
+    try:
+        return can.Bus(interface=interface, channel=channel, ignore_config=True, **kwargs)
+    except (can.CanError, OSError, ValueError, TypeError, ImportError) as exc:
+        raise TransportError(f'cannot open CAN bus {interface}:{channel}: {exc}') from exc
+
+
+# -- the command --------------------------------------------------------------------------
+
+def _number(low, high, *, integer=False, low_open=False):
+    """An argparse type: a finite number in [low, high] ((low, high] with `low_open`)."""
+    def parse(text):
+        try:
+            value = int(text) if integer else float(text)
+        except ValueError:
+            kind = 'an integer' if integer else 'a number'
+            raise argparse.ArgumentTypeError(f'{text!r} is not {kind}') from None
+        inside = (low < value if low_open else low <= value) and value <= high
+        if not inside:  # NaN compares False: not inside either
+            bracket = '(' if low_open else '['
+            raise argparse.ArgumentTypeError(f'{text} is not in {bracket}{low}, {high}]')
+        return value
+    return parse
+
+
+def build_parser():
+    # The module doc (from its usage on) is the help's epilog: one text for both.
+    p = ArgumentParser(prog=PROG, description='Random CAN frames at a set bus load, for a '
+                       'set time: the flood of issue 11 item 8.',
+                       epilog=__doc__.split('\n\n', 2)[2],
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument('--interface', choices=INTERFACES, default='socketcan',
+                   help='python-can interface (default %(default)s)')
+    p.add_argument('--channel', help='socketcan: vcan0 (default), can0; udp_multicast: an '
+                   'ff11::/16 group (required); virtual: its name (default tsic0)')
+    p.add_argument('--port', type=_number(1, 65535, integer=True),
+                   help="udp_multicast UDP port (default: python-can's, 43113)")
+    p.add_argument('--load', type=_number(0.0, 1.0, low_open=True), default=0.1,
+                   help='bus load, a share of --bitrate in (0, 1] (default %(default)s)')
+    p.add_argument('--bitrate', type=_number(10_000, 8_000_000, integer=True),
+                   default=DEFAULT_BITRATE, help='bit/s (default %(default)s)')
+    p.add_argument('--duration-s', type=_number(0.0, 86400.0, low_open=True), default=5.0,
+                   help='how long to flood, s (default %(default)s)')
+    p.add_argument('--own-ids', type=_number(0.0, 1.0), default=0.5,
+                   help="share of frames on the node's contract ids, 0..1 "
+                        '(default %(default)s)')
+    p.add_argument('--node-id', type=_number(codec.NODE_ID_MIN, codec.NODE_ID_MAX,
+                                             integer=True), default=1,
+                   help='node id of the contract ids (default %(default)s)')
+    p.add_argument('--seed', type=_number(0, 2**63 - 1, integer=True), default=0,
+                   help='seed of the frame sequence (default %(default)s)')
+    p.add_argument('--json', action='store_true', help='the summary as JSON on stdout')
+    return p
+
+
+def parse_args(argv=None):
+    """The parsed command line with the bus checked; bad input raises UsageError."""
+    from tsic_ros.tools.rig import is_interface_local
+
+    p = build_parser()
+    args = p.parse_args(argv)
+    if args.interface == 'udp_multicast':
+        if args.channel is None:
+            p.error('argument --channel: needed with udp_multicast (an ff11::/16 group)')
+        if not is_interface_local(args.channel):
+            p.error(f'argument --channel: {args.channel!r} is not an interface-local IPv6 '
+                    'multicast group (ff11::/16); frames to any other group may leave '
+                    'the host')
+    elif args.port is not None:
+        p.error('argument --port: only for udp_multicast')
+    if args.channel is None:
+        args.channel = 'vcan0' if args.interface == 'socketcan' else 'tsic0'
+    return args
+
+
+def _main(argv):
+    args = parse_args(argv)
+    config = FloodConfig(load=args.load, bitrate=args.bitrate, duration_s=args.duration_s,
+                         own_ids=args.own_ids, node_id=args.node_id, seed=args.seed)
+    bus = open_bus(args.interface, args.channel, args.port or 0)
+    try:
+        result = flood(bus, config)
+    finally:
+        bus.shutdown()
+    if args.json:
+        out = dict(result.as_dict(), interface=args.interface, channel=args.channel,
+                   own_ids=config.own_ids, node_id=config.node_id, seed=config.seed,
+                   duration_s=config.duration_s)
+        print(json.dumps(out))
+    else:
+        print(format_summary(result))
+    if result.interrupted:
+        return EXIT_INTERRUPTED
+    return EXIT_NOTHING_SENT if result.frames_sent == 0 else 0
+
+
+def main(argv=None):
+    return run_cli(PROG, _main, sys.argv[1:] if argv is None else argv)
+
+
+if __name__ == '__main__':
+    sys.exit(main())
