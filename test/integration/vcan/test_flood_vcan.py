@@ -1,0 +1,371 @@
+"""A flood of random frames on the controller's vcan0 bus, from a third process (issue 11,
+item 8): plant and controller as processes, `tsic-flood` as another.
+
+The controller runs in lockstep (`free_run`), as in test_loop_vcan: the guest's loop
+runs some tens of cycles per wall second, so a flood paced on the wall clock is many
+frames per loop cycle here (a real 1 kHz loop sees ~0.9 at 10 % of 1 Mbit/s); the test
+prints the ratio. A move of the joint (out and back) runs three times at 10 %: without
+the flood, during it, after it; then a flood at 100 % of 1 Mbit/s. vcan has neither
+bitrate nor arbitration: "100 %" is what a 1 Mbit/s bus would carry, which the flooder
+in the guest cannot reach, so there it sends back to back, as fast as it can, and the
+rate it reached is printed.
+
+Every wait is a condition with a timeout (the guest is ~17x slower than the host).
+"""
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import rclpy
+import yaml
+from diagnostic_msgs.msg import DiagnosticArray
+from rcl_interfaces.srv import ListParameters
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
+from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(
+    os.path.abspath(__file__)))))
+BIN = os.path.dirname(sys.executable)
+CHANNEL = os.environ.get('TSIC_VCAN_CHANNEL', 'vcan0')
+TIMEOUT_S = float(os.environ.get('TSIC_VCAN_TIMEOUT_S', '600'))
+NODE_ID = 1
+# Out to MOVE_RAD and back, each leg a quintic of LEG_S (loop time, s): peak 1.4 rad/s.
+MOVE_RAD = 0.15
+LEG_S = 0.2
+# A move starts this much loop time after it is published, and is judged until
+# SETTLE_S after its end (the joint in position again).
+LEAD_S = 0.05
+SETTLE_S = 0.1
+# The flood's own cap, wall s; the test ends it (SIGINT) once the move it covers is over.
+FLOOD_CAP_S = 120.0
+FLOOD_SEED = 8
+# How long the full-load flood may take to fault the controller, wall s.
+FULL_LOAD_WAIT_S = 15.0
+# What the controller counts a frame it does not believe as (drive.LinkCounters and
+# transport.TransportCounters), and the names the E2E work on main may add.
+BAD_FRAME_KEYS = ('unknown_id', 'bad_dlc', 'foreign', 'stale', 'duplicate', 'invalid')
+BAD_FRAME_MARKERS = ('crc', 'e2e', 'implausible')
+
+
+def controller_control():
+    with open(os.path.join(ROOT, 'config', 'controller.yaml'), encoding='utf-8') as stream:
+        return yaml.safe_load(stream)['controller']['ros__parameters']['control']
+
+
+def ros_args(params):
+    args = []
+    for key, value in params.items():
+        text = str(value).lower() if isinstance(value, bool) else str(value)
+        args += ['-p', f'{key}:={text}']
+    return args
+
+
+def _stamp(stamp):
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+class FloodRun:
+    """`tsic-plant`, `tsic-controller` on socketcan, a probe node here, `tsic-flood`s."""
+
+    def __init__(self, domain_id):
+        self.env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id))
+        can = {'can.interface': 'socketcan', 'can.channel': CHANNEL,
+               'can.node_id': NODE_ID}
+        plant = {**can, 'publish_clock': False, 'publish_every': 1000}
+        # The internals every cycle (the torque of each cycle is judged); the other topics
+        # rarely: nobody here reads them, and publishing costs the guest's loop most.
+        # A reply timeout far above the guest's cycle (~20 ms) but short enough that ten
+        # missed replies (loop.max_missed_cycles) take seconds, not ten (1 s by default).
+        controller = {**can, 'loop.mode': 'free_run', 'loop.reply_timeout_s': 0.25,
+                      'publish.joint_states_every': 100,
+                      'publish.torque_sensor_every': 100,
+                      'publish.external_torque_every': 100}
+        self._controller_cmd = ([os.path.join(BIN, 'tsic-controller'), '--ros-args',
+                                 '--params-file',
+                                 os.path.join(ROOT, 'config', 'controller.yaml')]
+                                + ros_args(controller))
+        self.procs = [subprocess.Popen([os.path.join(BIN, 'tsic-plant'), '--ros-args']
+                                       + ros_args(plant), env=self.env, cwd=ROOT)]
+        os.environ['ROS_DOMAIN_ID'] = str(domain_id)
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node('vcan_flood_probe', context=self.context)
+        qos = QoSProfile(depth=100000, reliability=ReliabilityPolicy.RELIABLE)
+        self.states = []
+        # (wall s, level, message, {key: value}) of each /diagnostics of the controller.
+        self.diagnostics = []
+        self.node.create_subscription(JointState, '/tsic/controller_state',
+                                      self._on_state, qos)
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, qos)
+        self.traj_pub = self.node.create_publisher(
+            JointTrajectory, '/controller/joint_trajectory', 10)
+        self.reset_client = self.node.create_client(Trigger, '/controller/reset_fault')
+        self.plant_params = self.node.create_client(ListParameters, '/plant/list_parameters')
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+
+    def _on_state(self, msg):
+        values = dict(zip(msg.name, msg.position))
+        values['t'] = _stamp(msg.header.stamp)
+        self.states.append(values)
+
+    def _on_diag(self, msg):
+        for status in msg.status:
+            if status.name.endswith(': controller'):
+                level = status.level
+                level = int.from_bytes(level, 'little') if isinstance(level, bytes) else level
+                self.diagnostics.append((time.monotonic(), int(level), status.message,
+                                         {kv.key: kv.value for kv in status.values}))
+
+    def start_controller(self):
+        self.spin_until(self.plant_params.service_is_ready, 'the plant to come up')
+        self.procs.append(subprocess.Popen(self._controller_cmd, env=self.env, cwd=ROOT))
+        self.spin_until(lambda: len(self.states) > 5, 'the controller to run')
+
+    def spin_until(self, condition, what, timeout_s=TIMEOUT_S):
+        deadline = time.monotonic() + timeout_s
+        report = time.monotonic() + 30.0
+        while not condition():
+            if time.monotonic() > report:
+                print(f'  ... waiting for {what}: loop time {self.now():.3f} s, '
+                      f'{len(self.states)} states', flush=True)
+                report += 30.0
+            for proc in self.procs:
+                assert proc.poll() is None, f'{proc.args[0]} exited with {proc.returncode}'
+            assert time.monotonic() < deadline, f'timed out waiting for {what}'
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def now(self):
+        """Loop time of the newest controller state, s."""
+        return self.states[-1]['t'] if self.states else -1.0
+
+    def latest_diagnostics(self, after_s):
+        """The first /diagnostics of the controller received after wall time `after_s`."""
+        self.spin_until(lambda: self.diagnostics and self.diagnostics[-1][0] > after_s,
+                        'a /diagnostics of the controller')
+        return self.diagnostics[-1]
+
+    def move(self, what):
+        """Out to MOVE_RAD and back, from the command in force (at rest at 0); returns the
+        states from its start to SETTLE_S after its end."""
+        start = self.now() + LEAD_S + 0.5e-3  # half a period off the cycle grid
+        msg = JointTrajectory()
+        msg.joint_names = ['tsic_joint']
+        for t, p in ((LEG_S, MOVE_RAD), (2 * LEG_S, 0.0)):
+            point = JointTrajectoryPoint(positions=[p], velocities=[0.0])
+            point.time_from_start.sec = int(t)
+            point.time_from_start.nanosec = int(round((t - int(t)) * 1e9))
+            msg.points.append(point)
+        msg.header.stamp.sec = int(start)
+        msg.header.stamp.nanosec = int(round((start - int(start)) * 1e9))
+        first = len(self.states)
+        self.traj_pub.publish(msg)
+        end = start + 2 * LEG_S + SETTLE_S
+        self.spin_until(lambda: self.now() >= end, what)
+        return [s for s in self.states[first:] if start <= s['t'] <= end]
+
+    def flood(self, load, bitrate=1_000_000, own_ids=0.5):
+        """Start `tsic-flood` on the bus (its JSON summary on stdout)."""
+        proc = subprocess.Popen(
+            [os.path.join(BIN, 'tsic-flood'), '--interface', 'socketcan', '--channel',
+             CHANNEL, '--load', str(load), '--bitrate', str(bitrate), '--own-ids',
+             str(own_ids), '--node-id', str(NODE_ID), '--duration-s', str(FLOOD_CAP_S),
+             '--seed', str(FLOOD_SEED), '--json'], env=self.env, cwd=ROOT,
+            stdout=subprocess.PIPE, text=True)
+        self.procs.append(proc)
+        return proc
+
+    def stop_flood(self, proc):
+        """End the flood (SIGINT: it prints what it sent); its summary."""
+        if proc not in self.procs:
+            return None
+        self.procs.remove(proc)
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=60)
+        assert proc.returncode in (0, 130), f'tsic-flood exited with {proc.returncode}'
+        return json.loads(out)
+
+    def reset_fault(self):
+        """Call ~/reset_fault; its (success, message)."""
+        self.spin_until(self.reset_client.service_is_ready, 'the reset_fault service')
+        future = self.reset_client.call_async(Trigger.Request())
+        self.spin_until(future.done, 'the reset_fault answer')
+        return future.result().success, future.result().message
+
+    def close(self):
+        for proc in self.procs:
+            proc.send_signal(signal.SIGINT)
+        for proc in self.procs:
+            try:
+                proc.wait(60)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+        self.node.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+def tracking(states):
+    """(RMSE, largest |error|) of θcmd − θl over `states`, rad."""
+    err = np.array([s['theta_cmd_rad'] - s['theta_l_rad'] for s in states])
+    return float(np.sqrt(np.mean(err ** 2))), float(np.max(np.abs(err)))
+
+
+def bad_frames(values):
+    """The controller's count of frames it did not believe, from its /diagnostics."""
+    keys = [k for k in values if k in BAD_FRAME_KEYS
+            or any(marker in k for marker in BAD_FRAME_MARKERS)]
+    return sum(int(values[k]) for k in keys), {k: int(values[k]) for k in keys}
+
+
+def peak_torque(states):
+    return max(abs(s['tau_m_nm']) for s in states)
+
+
+@pytest.fixture(scope='module')
+def run():
+    flood_run = FloodRun(60 + os.getpid() % 40)
+    try:
+        flood_run.start_controller()
+        print(f'\nflood over interface=socketcan channel={CHANNEL}', flush=True)
+        yield flood_run
+    finally:
+        flood_run.close()
+
+
+def loop_rate_hz(states, wall_s):
+    """Loop cycles per wall second over `states` that took `wall_s` (1 kHz loop time)."""
+    return (states[-1]['t'] - states[0]['t']) * 1e3 / wall_s
+
+
+def describe_flood(summary, cycles):
+    return (f'{summary["frames_sent"]} frames ({summary["own_frames"]} own) in '
+            f'{summary["elapsed_s"]:.1f} s: {summary["rate_hz"]:.0f} frames/s (target '
+            f'{summary["target_rate_hz"]:.0f}), load {100 * summary["load"]:.1f} % of '
+            f'{summary["bitrate"] / 1e3:g} kbit/s, {summary["send_failures"]} send failures, '
+            f'{summary["skipped_s"]:.2f} s skipped; {cycles:.0f} loop cycles under it: '
+            f'{summary["frames_sent"] / max(cycles, 1):.2f} frames a cycle')
+
+
+def link_figures(values):
+    keys = ('loop_rate_hz', 'missed_feedback', 'timeouts', 'stale', 'foreign', 'invalid',
+            'unknown_id', 'bad_dlc', 'rx')
+    return {k: values.get(k) for k in keys}
+
+
+def test_a_10_percent_flood_is_counted_and_the_joint_tracks_through_it(run):
+    """10 % of a 1 Mbit/s bus in loop time: 0.9 frames per 1 ms cycle, as on a real bus.
+
+    In lockstep the bus load that matters is per control period; the guest's loop runs
+    R cycles per wall second, so the flooder's bitrate is R/1000 of 1 Mbit/s. (At 10 % of
+    1 Mbit/s on the wall clock, ~900 frames/s, 20 frames a cycle here, the guest's plant
+    and controller could not read the bus fast enough: the loop fell to ~1 cycle/s.)
+    """
+    tau_max = float(controller_control()['tau_m_max_nm'])
+    wall0 = time.monotonic()
+    without = run.move('the move without the flood')
+    rate = loop_rate_hz(without, time.monotonic() - wall0)
+    bitrate = max(10_000, int(round(1e6 * rate / 1e3, -3)))
+    before = run.latest_diagnostics(time.monotonic())
+    base = bad_frames(before[3])[0]
+    proc = run.flood(0.1, bitrate)
+    try:
+        # The move once the controller has seen the flood (a bad frame counted).
+        flood_wall = time.monotonic()
+        run.spin_until(lambda: bad_frames(run.latest_diagnostics(flood_wall)[3])[0] > base,
+                       'the flood to reach the controller')
+        flood_loop = run.now()
+        during = run.move('the move during the flood')
+    finally:
+        summary = run.stop_flood(proc)
+    flood_cycles = (run.now() - flood_loop) * 1e3
+    after_flood = run.latest_diagnostics(time.monotonic())
+    after = run.move('the move after the flood')
+    faults = [s for s in run.states if s['fault']]
+    levels = {level for _, level, _, _ in run.diagnostics}
+    counted, detail = bad_frames(after_flood[3])
+    before_detail = bad_frames(before[3])[1]
+    delta = {k: v - before_detail.get(k, 0) for k, v in detail.items()}
+    rms = {name: tracking(states) for name, states in
+           (('without', without), ('during', during), ('after', after))}
+    peaks = {name: peak_torque(states) for name, states in
+             (('without', without), ('during', during), ('after', after))}
+    print(f'10 % flood (loop {rate:.0f} cycles/s without it): '
+          + describe_flood(summary, flood_cycles), flush=True)
+    print(f'  bad frames counted {sum(delta.values())}: {delta}', flush=True)
+    print(f'  link before {link_figures(before[3])}, after {link_figures(after_flood[3])}',
+          flush=True)
+    print('  tracking RMSE / max |e| (rad): ' + ', '.join(
+        f'{name} {r:.2e} / {m:.2e}' for name, (r, m) in rms.items()), flush=True)
+    print('  peak |tau_m| (N·m): ' + ', '.join(f'{n} {p:.3f}' for n, p in peaks.items())
+          + f' (limit {tau_max})', flush=True)
+    assert not faults, f'faulted: {run.diagnostics[-1][2]}'
+    assert levels <= {0, 1}, [m for _, lv, m, _ in run.diagnostics if lv > 1]
+    assert summary['send_failures'] == 0
+    assert summary['load'] > 0.09 and summary['rate_hz'] > 0.9 * summary['target_rate_hz']
+    # Every frame the flood sent was read and counted as not believed (a few of the own
+    # ids may pass as what they claim; before the E2E protection far more would).
+    assert sum(delta.values()) >= 0.95 * summary['frames_sent'], delta
+    assert delta['unknown_id'] > 0.3 * summary['frames_sent']
+    assert max(peaks.values()) <= tau_max + 1e-9
+    assert sum(abs(s['theta_cmd_rad']) > 1e-6 for s in during) > 300  # moved in the flood
+    for name in ('during', 'after'):
+        assert rms[name][0] <= 1.2 * rms['without'][0] + 1e-4, (name, rms)
+        assert rms[name][1] <= 1.2 * rms['without'][1] + 2e-4, (name, rms)
+    assert abs(after[-1]['theta_l_rad']) < 0.005
+
+
+def test_a_full_load_flood_faults_and_reset_fault_recovers(run):
+    """1 Mbit/s on the wall clock: the flooder sends as fast as it can in the guest."""
+    tau_max = float(controller_control()['tau_m_max_nm'])
+    if run.states[-1]['fault']:  # left faulted by the test before: start from a clean loop
+        run.spin_until(lambda: run.reset_fault()[0], 'a clean start', timeout_s=120.0)
+        run.move('a move after the reset')
+    before = run.latest_diagnostics(time.monotonic())
+    base = bad_frames(before[3])[0]
+    proc = run.flood(1.0)
+    try:
+        flood_wall = time.monotonic()
+        run.spin_until(lambda: bad_frames(run.latest_diagnostics(flood_wall)[3])[0] > base,
+                       'the flood to reach the controller')
+        first, flood_loop, flood_wall = len(run.states), run.now(), time.monotonic()
+        # Faulted (/diagnostics ERROR: it comes once a second; the loop flags its samples
+        # only while the encoders still answer), or the wait over.
+        run.spin_until(lambda: run.diagnostics[-1][1] == 2
+                       or any(s['fault'] for s in run.states[first:])
+                       or time.monotonic() - flood_wall > FULL_LOAD_WAIT_S,
+                       'a fault under the flood')
+    finally:
+        summary = run.stop_flood(proc)
+    flood_cycles = (run.now() - flood_loop) * 1e3
+    diag = run.latest_diagnostics(time.monotonic())
+    faulted = diag[1] == 2
+    print('100 % flood: ' + describe_flood(summary, flood_cycles)
+          + f'; fault: {diag[2] if faulted else "none"}', flush=True)
+    print(f'  link before {link_figures(before[3])}, after {link_figures(diag[3])}',
+          flush=True)
+    assert peak_torque(run.states[first:]) <= tau_max + 1e-9
+    assert faulted, 'no fault at 100 % load'
+    assert diag[2], 'the fault is not named'
+    # The flood is over: the reset is taken (a drive fault needs a second call: the
+    # first sends the drive its fault reset).
+    answers = []
+    run.spin_until(lambda: answers.append(run.reset_fault()) or answers[-1][0],
+                   'reset_fault to be accepted', timeout_s=120.0)
+    print(f'  reset_fault: {answers}', flush=True)
+    again = run.move('the move after the reset')
+    rmse, worst = tracking(again)
+    print(f'  after the reset: tracking RMSE {rmse:.2e} rad, max |e| {worst:.2e} rad',
+          flush=True)
+    assert not any(s['fault'] for s in again)
+    assert abs(again[-1]['theta_l_rad']) < 0.005
+    assert math.isfinite(rmse) and rmse < 0.01
