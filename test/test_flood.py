@@ -167,12 +167,16 @@ def test_frames_go_out_when_their_bits_are_due_on_1_ms_ticks():
 
 
 def test_after_a_stall_it_catches_up_only_the_backlog_and_counts_the_rest():
-    fake = FakeTime(stall_at_s=0.05, stall_s=0.1)
+    stall_s = 0.25
+    fake = FakeTime(stall_at_s=0.05, stall_s=stall_s)
     bus = FakeBus(fake)
-    result = flood(bus, FloodConfig(load=0.1, duration_s=0.3), fake.clock, fake.sleep)
-    # 0.1 s stalled, of which MAX_BACKLOG_S is sent late, in one batch.
-    assert result.skipped_s == pytest.approx(0.1 - flood_tool.MAX_BACKLOG_S, abs=1.5e-3)
-    assert result.load == pytest.approx(0.1 * (0.3 - result.skipped_s) / 0.3, rel=0.01)
+    result = flood(bus, FloodConfig(load=0.1, duration_s=0.5), fake.clock, fake.sleep)
+    # Of the stall, MAX_BACKLOG_S is sent late, back to back; the rest is skipped.
+    assert result.skipped_s == pytest.approx(stall_s - flood_tool.MAX_BACKLOG_S, abs=1.5e-3)
+    assert result.load == pytest.approx(0.1 * (0.5 - result.skipped_s) / 0.5, rel=0.01)
+    times = [t for t, _ in bus.sent]
+    burst = [t for t in times if abs(t - times[0] - 0.05 - stall_s) < 1.5e-3]
+    assert len(burst) >= 0.9 * flood_tool.MAX_BACKLOG_S * FloodConfig().nominal_rate_hz
 
 
 def test_a_sender_too_slow_for_the_load_sends_back_to_back_and_says_so():

@@ -15,8 +15,8 @@ length in bits on a classical CAN bus (:func:`frame_bits`), and frame k is due w
 bits of the frames before it fill `load x bitrate` bit/s. Python cannot sleep 125 us
 reliably (SPEC section 9: `time.sleep` overshoots by 60-90 us, a shared VM stalls for up
 to ~90 ms), so the flooder sleeps to 1 ms ticks and sends every frame due by then in a
-batch; after a stall it catches up at most MAX_BACKLOG_S of frames (a real controller's
-queue would not hold more) and counts the time it skipped. The summary says what it
+batch; after a stall it catches up at most MAX_BACKLOG_S (0.1 s) of frames, back to
+back, and counts the schedule it skipped beyond that. The summary says what it
 achieved: frames sent, rate, load against the bitrate, send failures.
 
 vcan and udp_multicast have no bitrate and no arbitration: the load is then what a real
@@ -53,8 +53,10 @@ INTERFACES = ('socketcan', 'udp_multicast', 'virtual')
 DEFAULT_BITRATE = 1_000_000
 TICK_S = 1e-3
 """The pacing grid, s: frames due by a tick go out together at that tick."""
-MAX_BACKLOG_S = 0.010
-"""At most this much schedule is caught up after a stall, s; the rest is skipped."""
+MAX_BACKLOG_S = 0.1
+"""At most this much schedule is caught up after a stall, s; the rest is skipped. The QEMU
+guest wakes a sleeper tens of ms late as a matter of course (at 10 ms, a third of a
+flood's schedule there was skipped); a hypervisor stall of ~90 ms is still caught up."""
 EXIT_NOTHING_SENT = 1
 MAX_DLC = 8
 ID_COUNT = 0x800  # 11-bit identifiers
