@@ -233,6 +233,11 @@ def tracking(states):
     return float(np.sqrt(np.mean(err ** 2))), float(np.max(np.abs(err)))
 
 
+def final_error(states):
+    """|θcmd − θl| at the end of a move's window, rad."""
+    return abs(states[-1]['theta_cmd_rad'] - states[-1]['theta_l_rad'])
+
+
 def bad_frames(values):
     """The controller's count of frames it did not believe, from its /diagnostics."""
     keys = [k for k in values if k in BAD_FRAME_KEYS
@@ -329,7 +334,9 @@ def test_a_10_percent_flood_is_counted_and_the_joint_tracks_through_it(run):
     print(f'  link before {link_figures(before[3])}, after {link_figures(after_flood[3])}',
           flush=True)
     print('  tracking RMSE / max |e| (rad): ' + ', '.join(
-        f'{name} {r:.2e} / {m:.2e}' for name, (r, m) in rms.items()), flush=True)
+        f'{name} {r:.2e} / {m:.2e}' for name, (r, m) in rms.items())
+        + f'; final |e| without {final_error(without):.2e}, after {final_error(after):.2e}',
+        flush=True)
     print('  peak |tau_m| (N·m): ' + ', '.join(f'{n} {p:.3f}' for n, p in peaks.items())
           + f' (limit {tau_max})', flush=True)
     assert not faults, f'faulted: {run.diagnostics[-1][2]}'
@@ -348,7 +355,10 @@ def test_a_10_percent_flood_is_counted_and_the_joint_tracks_through_it(run):
     for name in ('during', 'after'):
         assert rms[name][0] <= 1.2 * rms['without'][0] + 1e-4, (name, rms)
         assert rms[name][1] <= 1.2 * rms['without'][1] + 2e-4, (name, rms)
-    assert abs(after[-1]['theta_l_rad']) < 0.005
+    # SETTLE_S after its end the joint still closes in (measured: 1-11 mrad off): as far
+    # as without the flood, within 5 mrad.
+    assert final_error(after) <= final_error(without) + 0.005, (final_error(after),
+                                                                 final_error(without))
 
 
 def test_a_full_rate_flood_is_read_through_and_the_joint_tracks_after_it(run):
@@ -408,3 +418,4 @@ def test_a_full_rate_flood_is_read_through_and_the_joint_tracks_after_it(run):
     assert len(held) > 20 and hold_err <= errors[0] + 1e-3
     assert rms['after'][0] <= 1.2 * rms['without'][0] + 1e-4, rms
     assert rms['after'][1] <= 1.2 * rms['without'][1] + 2e-4, rms
+    assert final_error(after) <= final_error(without) + 0.005
