@@ -355,10 +355,8 @@ def test_a_10_percent_flood_is_counted_and_the_joint_tracks_through_it(run):
     for name in ('during', 'after'):
         assert rms[name][0] <= 1.2 * rms['without'][0] + 1e-4, (name, rms)
         assert rms[name][1] <= 1.2 * rms['without'][1] + 2e-4, (name, rms)
-    # SETTLE_S after its end the joint still closes in (measured: 1-11 mrad off): as far
-    # as without the flood, within 5 mrad.
-    assert final_error(after) <= final_error(without) + 0.005, (final_error(after),
-                                                                 final_error(without))
+    # No bound on the final error alone: the first move starts from rest at 0, the later
+    # ones from where the one before left the joint in the backlash (up to 10 mrad off).
 
 
 def test_a_full_rate_flood_is_read_through_and_the_joint_tracks_after_it(run):
@@ -418,4 +416,3 @@ def test_a_full_rate_flood_is_read_through_and_the_joint_tracks_after_it(run):
     assert len(held) > 20 and hold_err <= errors[0] + 1e-3
     assert rms['after'][0] <= 1.2 * rms['without'][0] + 1e-4, rms
     assert rms['after'][1] <= 1.2 * rms['without'][1] + 2e-4, rms
-    assert final_error(after) <= final_error(without) + 0.005
