@@ -178,6 +178,7 @@ class PlantNode(Node):
     def _serve(self, priority):
         if priority:
             self.realtime_status = realtime.apply(priority)
+            self.get_logger().info(f'real time: bus thread {self.realtime_status}')
         try:
             while not self._stop.is_set():
                 self.drive.serve_one(0.1)
@@ -263,8 +264,7 @@ def _spin(args):
             node = PlantNode()
         if node.executor_priority is not None:
             status = realtime.fifo(node.executor_priority)
-            node.get_logger().info(f'real time: bus thread {node.realtime_status}, '
-                                   f'executor {status}')
+            node.get_logger().info(f'real time: executor {status}')
             # What start-up made lives for good: out of the collector's sight, so that a
             # full collection (36-76 ms measured in each node) holds the GIL no longer.
             gc.collect()
