@@ -13,6 +13,7 @@ from tsic_ros.hal.transport import (CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_CRTL_A
 from tsic_ros.hal.virtual_drive import InjectConfig
 from tsic_ros.plant.params import Scenario
 from tsic_ros.runtime.control_loop import ResetFault
+from tsic_ros.runtime.pacing import SteppedClock
 from tsic_ros.tools.loop_rig import LoopRig
 
 
@@ -192,19 +193,6 @@ def test_a_joint_pushed_beyond_its_hard_limit_faults_on_the_first_cycle_beyond(r
 
 # -- a loop overrun streak in timer mode (an injected clock: no sleeps, no real time) ----
 
-class FakeClock:
-    """The loop's clock: its waiter jumps to each deadline, a cycle's cost is added."""
-
-    def __init__(self):
-        self.now_s = 100.0
-
-    def __call__(self):
-        return self.now_s
-
-    def wait_until(self, deadline_s):
-        self.now_s = max(self.now_s, deadline_s)
-
-
 def _costed(rig, clock, cost_periods, at_sample=None):
     """Each published sample adds cost_periods(n) periods to the clock (n: its index);
     at_sample(n) runs too (a ROS callback handing the loop something)."""
@@ -220,7 +208,7 @@ def _costed(rig, clock, cost_periods, at_sample=None):
 
 
 def test_an_overrun_streak_faults_and_the_reset_waits_for_it_to_end(rigs):
-    clock = FakeClock()
+    clock = SteppedClock(100.0)
     rig = rigs(loop={'mode': 'timer', 'realtime': False, 'boot_cycles': 0,
                      'max_overrun_cycles': 5},
                clock=clock, waiter=clock.wait_until)
@@ -254,7 +242,7 @@ def test_an_overrun_streak_faults_and_the_reset_waits_for_it_to_end(rigs):
 
 
 def test_overruns_are_counted_but_not_a_fault_when_off(rigs):
-    clock = FakeClock()
+    clock = SteppedClock(100.0)
     rig = rigs(loop={'mode': 'timer', 'realtime': False, 'boot_cycles': 0,
                      'max_overrun_cycles': 0},
                clock=clock, waiter=clock.wait_until)
@@ -269,7 +257,7 @@ def test_overruns_are_counted_but_not_a_fault_when_off(rigs):
 # -- the wait for the drive at start (timer mode) -------------------------------------------
 
 def test_the_joint_is_controlled_once_the_drive_has_answered_and_said_its_state(rigs):
-    clock = FakeClock()
+    clock = SteppedClock(100.0)
     rig = rigs(loop={'mode': 'timer', 'realtime': False, 'boot_cycles': 20},
                drive={'heartbeat_every': 50}, clock=clock, waiter=clock.wait_until)
     _costed(rig, clock, lambda n: 0.05)
@@ -283,7 +271,7 @@ def test_the_joint_is_controlled_once_the_drive_has_answered_and_said_its_state(
 
 
 def test_a_drive_that_does_not_come_up_faults_and_the_reset_retries(rigs):
-    clock = FakeClock()
+    clock = SteppedClock(100.0)
     rig = rigs(loop={'mode': 'timer', 'realtime': False, 'boot_cycles': 20,
                      'boot_timeout_s': 0.1}, clock=clock, waiter=clock.wait_until)
     rig.drive.inject = InjectConfig(mode='silent')

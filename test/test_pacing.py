@@ -1,26 +1,13 @@
 """runtime/pacing.py: deadlines, missed deadlines and overruns, on an injected clock."""
 
-from tsic_ros.runtime.pacing import Pacer
+from tsic_ros.runtime.pacing import Pacer, SteppedClock
 
 PERIOD_S = 1e-3
 
 
-class Clock:
-    """A clock the waiter jumps to each deadline; the work of a cycle is added to it."""
-
-    def __init__(self):
-        self.now_s = 5.0
-
-    def __call__(self):
-        return self.now_s
-
-    def wait_until(self, deadline_s):
-        self.now_s = max(self.now_s, deadline_s)
-
-
 def _run(costs_periods):
     """Run one cycle per cost (in periods); the (k, overran) of each, and the pacer."""
-    clock = Clock()
+    clock = SteppedClock(5.0)
     pacer = Pacer(PERIOD_S, clock.wait_until, clock)
     pacer.start()
     seen = []
@@ -61,7 +48,7 @@ def test_the_streak_counts_overruns_in_a_row_and_the_longest_is_kept():
 
 
 def test_start_restarts_the_deadlines_and_the_streak_not_the_counts():
-    clock = Clock()
+    clock = SteppedClock(5.0)
     pacer = Pacer(PERIOD_S, clock.wait_until, clock)
     pacer.start()
     pacer.wait_next()

@@ -12,7 +12,7 @@ that it cannot keep its rate, while one stall, however long, is one overrun.
 
 import time
 
-__all__ = ['SPIN_MARGIN_S', 'Pacer', 'wait_until']
+__all__ = ['SPIN_MARGIN_S', 'Pacer', 'SteppedClock', 'wait_until']
 
 # Sleep until this much before a deadline, then spin: time.sleep overshoots by 60–90 µs
 # on these machines (SPEC §9).
@@ -106,3 +106,23 @@ class Pacer:
             return True
         self.overrun_streak = 0
         return False
+
+
+class SteppedClock:
+    """A clock of simulated time for a :class:`Pacer` (and the loop) without real time:
+    its waiter jumps to each deadline, and the caller adds each cycle's cost to `now_s`.
+
+    ``clock = SteppedClock(); Pacer(period_s, clock.wait_until, clock)``
+
+    :param now_s: the time it starts at, s
+    """
+
+    def __init__(self, now_s=0.0):
+        self.now_s = now_s
+
+    def __call__(self):
+        return self.now_s
+
+    def wait_until(self, deadline_s):
+        """The waiter: time goes to `deadline_s` at once (never back)."""
+        self.now_s = max(self.now_s, deadline_s)

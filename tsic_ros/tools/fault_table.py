@@ -30,6 +30,7 @@ from tsic_ros.hal.transport import (CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_CRTL_A
 from tsic_ros.hal.virtual_drive import DriveConfig, InjectConfig
 from tsic_ros.plant.params import Scenario
 from tsic_ros.runtime.control_loop import ResetFault
+from tsic_ros.runtime.pacing import SteppedClock
 from tsic_ros.tools.loop_rig import TS_S, LoopRig
 
 __all__ = ['SCENARIOS', 'FaultScenario', 'Outcome', 'format_table', 'main', 'run_scenario']
@@ -175,24 +176,10 @@ def run_scenario(scenario, bus=None):
         return out
 
 
-class _Clock:
-    """The timed row's clock: the loop's waiter jumps to each deadline, each cycle's cost
-    is added to it."""
-
-    def __init__(self):
-        self.now_s = 0.0
-
-    def __call__(self):
-        return self.now_s
-
-    def wait_until(self, deadline_s):
-        self.now_s = max(self.now_s, deadline_s)
-
-
 def _run_timed(scenario, bus):
     """The overrun row, in one `ControlLoop.run`: its steps are taken by the cycle index
     (cycles run, not periods: the slow ones skip what they lose), in the publish hook."""
-    clock = _Clock()
+    clock = SteppedClock()
     inject_at = int(round(INJECT_S / TS_S))
     clear_at = inject_at + int(round(AFTER_S / TS_S))
     # As run_scenario: a reset 0.05 s after the cause went, then every 0.35 s, 3 at most.
