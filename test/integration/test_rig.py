@@ -133,6 +133,11 @@ def test_move_with_an_impossible_timeout_exits_1(rig):
 
 
 def test_setpoint_stream_arrives(rig):
+    # From rest: the test before left a trajectory running, and a setpoint more than
+    # limits.setpoint_step_max_rad from the command in force is refused (on_violation:
+    # reject), so a stream that starts while it runs loses its first points.
+    settled = _move(rig.env, '0.0', '--duration', '0.2')
+    assert settled.returncode == 0, settled.stdout + settled.stderr
     proc = _move(rig.env, '0.5', '--duration', '1', '--setpoint')
     assert proc.returncode == 0, proc.stdout + proc.stderr
     assert 'setpoints on /controller/setpoint' in proc.stdout

@@ -120,12 +120,15 @@ class PlantNode(Node):
         """SCHED_FIFO priority for the thread that spins this node, in real time (see
         EXECUTOR_BELOW; `tsic-plant` applies it to its main thread), else None."""
         if serve_thread:
-            rt = self.get_parameter('realtime').value
+            # Real time: no use_sim_time (lockstep has no deadline, and a SCHED_FIFO
+            # thread there would only change who waits for whom).
+            live = not self.get_parameter('use_sim_time').value
+            rt = live and self.get_parameter('realtime').value
             priority = self.get_parameter('priority').value
-            if not self.get_parameter('use_sim_time').value:
+            if live:
                 self._publisher.start(publisher_priority(priority) if rt else None)
-                if rt:
-                    self.executor_priority = max(1, priority - EXECUTOR_BELOW)
+            if rt:
+                self.executor_priority = max(1, priority - EXECUTOR_BELOW)
             self._thread = threading.Thread(target=self._serve, args=(rt and priority,),
                                             name='tsic-plant', daemon=True)
             self._thread.start()
