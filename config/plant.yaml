@@ -7,6 +7,8 @@ plant:
       node_id: 1
     rate_hz: 1000.0           # must equal the controller's loop.rate_hz
     publish_every: 1
+    realtime: false           # SCHED_FIFO bus thread, publisher and executor (no
+    priority: 70              #  use_sim_time; tsic-rig sets it in timer mode)
     plant:
       ks_nm_rad: 3000.0
       ds_nms_rad: 1.0

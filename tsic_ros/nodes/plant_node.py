@@ -4,13 +4,14 @@ It publishes the simulated clock on /clock (one tick per SYNC, so the nodes that
 use_sim_time see simulated time however fast the host is) and the ground truth on
 /tsic/plant/ground_truth, which the controller never reads.
 
-In real time (a process of its own, without use_sim_time) it answers as hardware does
-(issue 11 item 6): nothing on its reply path waits for ROS. The thread that answers the
+With `realtime` (tsic-rig's timer mode), in a process of its own and without
+use_sim_time, it answers as hardware does (issue 11 item 6): nothing on its reply path
+waits for ROS. The thread that answers the
 bus runs SCHED_FIFO (`realtime`, `priority`, below the controller's loop) and hands each
 period's ground truth and clock to a publisher thread
-(:class:`~tsic_ros.nodes.publisher_thread.PublisherThread`, SCHED_FIFO below it). In
-lockstep (use_sim_time) it publishes in its own thread: nothing there has a deadline, and
-a hand-off could only drop the ground truth a bag must keep.
+(:class:`~tsic_ros.nodes.publisher_thread.PublisherThread`, SCHED_FIFO below it).
+Otherwise it publishes in its bus thread, as in lockstep: nothing there has a deadline,
+and a hand-off could only drop the ground truth a bag must keep.
 
 Faults are injected through the `inject.*` parameters (hal.virtual_drive.InjectConfig),
 live: `ros2 param set /plant inject.mode emcy` makes the drive send an EMCY and fault.
@@ -85,9 +86,13 @@ class PlantNode(Node):
         # receive time) needs ~10 ms. Each tick wakes every executor with use_sim_time.
         self.declare_parameter('clock_every', 10, ros_params.descriptor(
             'clock_every', 10, 'publish /clock every N periods (10 ms at 1 kHz)', 1, 100000))
-        self.declare_parameter('realtime', True, ros_params.descriptor(
-            'realtime', True, 'in real time: the thread answering the bus runs SCHED_FIFO '
-            '(where the OS allows it) and mlockall', read_only=True))
+        # Off by default: a SCHED_FIFO plant beside a controller that is not real time
+        # (lockstep on the wall clock, as the vcan tests run) only starves the others;
+        # tsic-rig turns it on in timer mode.
+        self.declare_parameter('realtime', False, ros_params.descriptor(
+            'realtime', False, 'without use_sim_time: the thread answering the bus, the '
+            'publisher and the executor run SCHED_FIFO (where the OS allows it)',
+            read_only=True))
         priority_range = ranges_of(LoopConfig)['priority']
         self.declare_parameter('priority', PRIORITY, ros_params.descriptor(
             'priority', PRIORITY, "SCHED_FIFO priority of the bus thread (below the "
@@ -122,12 +127,11 @@ class PlantNode(Node):
         if serve_thread:
             # Real time: no use_sim_time (lockstep has no deadline, and a SCHED_FIFO
             # thread there would only change who waits for whom).
-            live = not self.get_parameter('use_sim_time').value
-            rt = live and self.get_parameter('realtime').value
+            rt = (self.get_parameter('realtime').value
+                  and not self.get_parameter('use_sim_time').value)
             priority = self.get_parameter('priority').value
-            if live:
-                self._publisher.start(publisher_priority(priority) if rt else None)
             if rt:
+                self._publisher.start(publisher_priority(priority))
                 self.executor_priority = max(1, priority - EXECUTOR_BELOW)
             self._thread = threading.Thread(target=self._serve, args=(rt and priority,),
                                             name='tsic-plant', daemon=True)

@@ -507,7 +507,9 @@ def _commands(args, bag):
     mode = 'free_run' if args.free_run else 'timer'
     return {
         'plant': executable('plant') + ['--ros-args', *files('plant'), *can,
-                                        '-p', f'rate_hz:={args.rate}', *sim, *common],
+                                        '-p', f'rate_hz:={args.rate}', *sim,
+                                        '-p', f'realtime:={str(not args.free_run).lower()}',
+                                        *common],
         'recorder': executable('recorder') + ['--ros-args', *files('recorder'),
                                               '-p', f'bag:={bag}', *sim, *common],
         'controller': executable('controller') + [
