@@ -69,7 +69,8 @@ def test_the_nodes_files_load():
                     os.path.join(folder, 'plant.yaml'))
     assert list(cfg.sections) == ['can', 'encoder', 'loop', 'publish', 'collision',
                                   'limits', 'control', 'plant', 'scenario', 'drive']
-    assert list(cfg.scalars) == ['autostart', 'joint_name', 'rate_hz', 'publish_every']
+    assert list(cfg.scalars) == ['autostart', 'joint_name', 'rate_hz', 'publish_every',
+                                 'realtime', 'priority']
 
 
 def test_empty_file_is_empty_config(tmp_path):

@@ -40,9 +40,17 @@ class _Rig:
 
     def __init__(self, out_dir, domain):
         self.env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED='1')
+        # In lockstep the simulation may outrun tsic-move's stream, which samples its
+        # quintic at the newest /joint_states stamp: when it falls behind, consecutive
+        # setpoints lie more than the default limits.setpoint_step_max_rad (0.1 rad)
+        # apart and are refused (in the clean-clone CI it stopped 0.37 rad short). The
+        # step limit is test_limits_node's; here a stream is to arrive.
+        params = out_dir / 'rig_controller.yaml'
+        params.write_text('controller:\n  ros__parameters:\n    limits:\n'
+                          '      setpoint_step_max_rad: 1.0\n')
         self.proc = subprocess.Popen(
             [os.path.join(BIN, 'tsic-rig'), '--free-run', '--out', str(out_dir),
-             '--log-level', 'warn'],
+             '--log-level', 'warn', '--config', str(params)],
             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
             text=True, env=self.env)
         self.out = PipeLines(self.proc.stdout)
@@ -136,7 +144,7 @@ def test_setpoint_stream_arrives(rig):
     # From rest: the test before left a trajectory running, and a setpoint more than
     # limits.setpoint_step_max_rad from the command in force is refused (on_violation:
     # reject), so a stream that starts while it runs loses its first points.
-    settled = _move(rig.env, '0.0', '--duration', '0.2')
+    settled = _move(rig.env, '0.0', '--duration', '1')
     assert settled.returncode == 0, settled.stdout + settled.stderr
     proc = _move(rig.env, '0.5', '--duration', '1', '--setpoint')
     assert proc.returncode == 0, proc.stdout + proc.stderr
