@@ -84,3 +84,12 @@ def test_a_random_payload_passes_about_one_time_in_256():
 def test_an_id_outside_the_contract_is_a_programming_error():
     with pytest.raises(KeyError):
         e2e.protect(0x123, bytes(8))
+
+
+@given(kinds, nodes, st.binary(min_size=7, max_size=7))
+def test_check_is_the_endpoints_gate_length_first_then_crc(kind, node, raw):
+    fid, data = sealed(kind, node, raw[:codec.DLC[kind] - 1])
+    assert e2e.check(fid, data) == e2e.OK
+    assert e2e.check(fid, data + b'\0') == e2e.BAD_DLC
+    assert e2e.check(fid, data[:-1]) == e2e.BAD_DLC
+    assert e2e.check(fid, data[:-1] + bytes(((data[-1] + 1) & 0xFF,))) == e2e.BAD_CRC

@@ -50,7 +50,6 @@ class DeviceEndpoint:
         self.last_sync_counter: Optional[int] = None
         """Counter of the last SYNC received (None before the first)."""
         self._ids = dict(codec.node_table(node_id))
-        self._dlc = {fid: codec.DLC[kind] for fid, kind in self._ids.items()}
         self._feedback_id = codec.feedback_id(node_id)
         self._sensor_id = codec.torque_sensor_id(node_id)
         self._status_id = codec.drive_status_id(node_id)
@@ -189,10 +188,11 @@ class DeviceEndpoint:
         kind = self._ids.get(fid)
         data = frame.data
         if kind is Kind.SYNC or kind is Kind.TORQUE_CMD:
-            if len(data) != self._dlc[fid]:
+            verdict = e2e.check(fid, data)
+            if verdict == e2e.BAD_DLC:
                 self.transport.counters.bad_dlc += 1
                 return None
-            if not e2e.valid(fid, data):
+            if verdict == e2e.BAD_CRC:
                 self.counters.crc_errors += 1  # forged, corrupted or misrouted: not obeyed
                 return None
         try:

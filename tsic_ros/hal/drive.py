@@ -158,7 +158,6 @@ class DriveLink:
         self._max_status_age = max_status_age_cycles
         self._on_sent = on_sent
         self._ids = dict(codec.node_table(node_id))  # plain dict: the fastest lookup
-        self._dlc = {fid: codec.DLC[kind] for fid, kind in self._ids.items()}
         self._cmd_id = codec.torque_cmd_id(node_id)
         self._counter = 0xFF  # so that the first SYNC carries 0
         self._missed = 0
@@ -332,10 +331,11 @@ class DriveLink:
         kind = self._ids.get(fid)
         data = frame.data
         if kind is not None:
-            if len(data) != self._dlc[fid]:
+            verdict = e2e.check(fid, data)
+            if verdict == e2e.BAD_DLC:
                 self.transport.counters.bad_dlc += 1
                 return None
-            if not e2e.valid(fid, data):
+            if verdict == e2e.BAD_CRC:
                 self.counters.crc_errors += 1  # forged, corrupted or misrouted: not believed
                 return None
         try:

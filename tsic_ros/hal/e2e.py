@@ -22,7 +22,7 @@ from typing import Union
 
 from tsic_ros.hal import codec
 
-__all__ = ['POLYNOMIAL', 'crc8', 'protect', 'valid']
+__all__ = ['BAD_CRC', 'BAD_DLC', 'OK', 'POLYNOMIAL', 'check', 'crc8', 'protect', 'valid']
 
 POLYNOMIAL = 0x1D
 _INIT = 0xFF
@@ -62,8 +62,12 @@ def _id_state(arbitration_id: int) -> int:
 
 
 # The register after the two id bytes, for every id of the contract: a frame's check then
-# feeds only its payload.
+# feeds only its payload. And each id's data length.
 _ID_STATE = {fid: _id_state(fid) for fid in range(0x800) if codec.identify(fid) is not None}
+_DLC = {fid: codec.DLC[codec.identify(fid)[0]] for fid in _ID_STATE}
+
+OK, BAD_DLC, BAD_CRC = 0, 1, 2
+""":func:`check`'s answers: believe it; a wrong length; a CRC that fails."""
 
 
 def protect(arbitration_id: int, data: Data) -> bytes:
@@ -89,3 +93,17 @@ def valid(arbitration_id: int, data: Data) -> bool:
     for index in range(last):
         state = table[state ^ data[index]]
     return state ^ _XOR_OUT == data[last]
+
+
+def check(arbitration_id: int, data: Data) -> int:
+    """Whether a received frame of the contract is to be believed: OK, BAD_DLC or BAD_CRC.
+
+    The one gate of both endpoints (the controller's link, the drive's end): a frame of
+    the wrong length is the bus's ``bad_dlc``, one that fails its CRC the endpoint's
+    ``crc_errors``.
+
+    :param arbitration_id: an id of the contract (any node, or SYNC).
+    """
+    if len(data) != _DLC[arbitration_id]:
+        return BAD_DLC
+    return OK if valid(arbitration_id, data) else BAD_CRC
