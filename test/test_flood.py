@@ -196,6 +196,59 @@ def test_a_sender_too_slow_for_the_load_sends_back_to_back_and_says_so():
         0.5 - tried_bits / 1e6 - flood_tool.MAX_BACKLOG_S, abs=5e-4)  # ~4 frames
 
 
+# -- the cyclic flood ---------------------------------------------------------------------
+
+def test_a_cyclic_plan_repeats_the_sequence_at_the_load():
+    config = FloodConfig(load=0.5, own_ids=0.5, seed=4)
+    plan = flood_tool.cyclic_plan(config, sequence=64)
+    source = FrameSource(own_ids=0.5, seed=4)
+    sequence = [source.next_frame() for _ in range(64)]
+    # Every frame of the sequence in one task of its id, in its order there.
+    for task in plan:
+        assert list(task.frames) == [f for f in sequence
+                                     if f.arbitration_id == task.arbitration_id]
+    assert sum(len(t.frames) for t in plan) == 64
+    # Together they send the sequence's bits every cycle: the load, in bit/s.
+    bits_per_s = sum(sum(f.bits for f in t.frames) / (len(t.frames) * t.period_s)
+                     for t in plan)
+    assert bits_per_s == pytest.approx(0.5e6)
+    cycle_s = sum(f.bits for f in sequence) / 0.5e6
+    assert all(t.period_s * len(t.frames) == pytest.approx(cycle_s) for t in plan)
+
+
+def test_a_cyclic_task_holds_no_more_frames_than_the_kernel_takes():
+    plan = flood_tool.cyclic_plan(FloodConfig(own_ids=1.0), sequence=3000)
+    assert max(len(t.frames) for t in plan) == flood_tool.BCM_MAX_FRAMES
+    assert sum(len(t.frames) for t in plan) == 3000
+    assert len({t.arbitration_id for t in plan}) == len(Kind)
+
+
+def test_a_cyclic_flood_on_the_virtual_bus_sends_the_sequence():
+    """On the virtual bus python-can's threads run the tasks (the kernel does on
+    socketcan, in the vcan guest's test_flood_vcan)."""
+    channel = f'tsic-cyclic-{os.getpid()}'
+    receiver = can.Bus(interface='virtual', channel=channel, ignore_config=True)
+    bus = can.Bus(interface='virtual', channel=channel, ignore_config=True)
+    config = FloodConfig(load=0.05, duration_s=0.3, seed=5)
+    try:
+        result = flood_tool.flood_cyclic(bus, config, sequence=16)
+        got = []
+        while (msg := receiver.recv(timeout=0.05)) is not None:
+            got.append((msg.arbitration_id, bytes(msg.data)))
+    finally:
+        bus.shutdown()
+        receiver.shutdown()
+    source = FrameSource(seed=5)
+    sequence = {(f.arbitration_id, f.data) for f in (source.next_frame() for _ in range(16))}
+    assert got and set(got) <= sequence
+    assert result.sender == 'cyclic' and not result.interrupted
+    assert result.elapsed_s == pytest.approx(0.3)
+    # The schedule: 0.3 s of the load's frames (~140); the threads on a shared host may
+    # fall behind it, never ahead.
+    assert result.frames_sent == pytest.approx(0.3 * config.nominal_rate_hz, rel=0.15)
+    assert 0.5 * result.frames_sent <= len(got) <= result.frames_sent + len(sequence)
+
+
 # -- the command line --------------------------------------------------------------------
 
 @pytest.mark.parametrize('argv, option', [

@@ -48,6 +48,9 @@ QEMU = 'qemu-system-x86_64'
 MODULES = (
     'virtio_ring', 'virtio', 'virtio_pci_legacy_dev', 'virtio_pci_modern_dev', 'virtio_pci',
     'netfs', 'fscache', '9pnet', '9pnet_virtio', '9p', 'can', 'can-raw', 'can-dev', 'vcan',
+    # test_flood_vcan at full load: a token bucket gives vcan0 a bus's capacity, and the
+    # kernel's broadcast manager floods it faster than Python in the guest can.
+    'sch_tbf', 'can-bcm',
 )
 XZ_MAGIC = b'\xfd7zXZ\x00'
 GZIP_MAGIC = b'\x1f\x8b\x08'

@@ -2,7 +2,7 @@
 
     tsic-flood [--interface socketcan|udp_multicast|virtual] [--channel CH] [--port P]
                [--load FRACTION] [--bitrate BIT/S] [--duration-s S]
-               [--own-ids FRACTION] [--node-id N] [--seed N] [--json]
+               [--own-ids FRACTION] [--node-id N] [--seed N] [--cyclic] [--json]
 
 A share `--own-ids` of the frames is on the contract's own ids of node `--node-id` (SYNC,
 FEEDBACK, TORQUE_SENSOR, TORQUE_CMD, DRIVE_STATUS, EMCY, one of them at random) with a
@@ -22,6 +22,13 @@ achieved: frames sent, rate, load against the bitrate, send failures.
 vcan and udp_multicast have no bitrate and no arbitration: the load is then what a real
 bus at `--bitrate` would carry, and a sender that cannot keep up (`--load 1` in the QEMU
 guest) sends back to back, as fast as it can; the achieved rate says how fast that was.
+
+`--cyclic` hands the flood to python-can's cyclic tasks instead (:func:`flood_cyclic`):
+the first CYCLIC_SEQUENCE frames of the seed, sent over and over at the load's rate. On
+socketcan the kernel's broadcast manager (CAN_BCM) sends them, so the rate is not bound
+by Python: the QEMU guest's Python sends ~300 frames/s, its kernel the 9 000 of a
+1 Mbit/s bus. The kernel does not say which frames a full transmit queue refused: the
+summary counts the schedule (`send_failures` 0); `tc -s qdisc` has the drops.
 
 udp_multicast: `--channel` must be an interface-local IPv6 group (ff11::/16, as
 `tsic-rig` uses), so that no frame leaves the host. Exit status: 0 after the flood, 1 if
@@ -43,10 +50,10 @@ from tsic_ros.exceptions import TransportError
 from tsic_ros.hal import codec
 from tsic_ros.hal.codec import Kind
 
-__all__ = ['DEFAULT_BITRATE', 'FloodConfig', 'FloodFrame', 'FloodResult', 'FrameSource',
-           'INTERFACES', 'MAX_BACKLOG_S', 'PROG', 'TICK_S', 'flood', 'format_summary',
-           'frame_bits', 'main', 'mean_frame_bits', 'nominal_rate_hz', 'open_bus',
-           'own_frame_ids', 'parse_args']
+__all__ = ['CYCLIC_SEQUENCE', 'CyclicTask', 'DEFAULT_BITRATE', 'FloodConfig', 'FloodFrame',
+           'FloodResult', 'FrameSource', 'INTERFACES', 'MAX_BACKLOG_S', 'PROG', 'TICK_S',
+           'cyclic_plan', 'flood', 'flood_cyclic', 'format_summary', 'frame_bits', 'main',
+           'mean_frame_bits', 'nominal_rate_hz', 'open_bus', 'own_frame_ids', 'parse_args']
 
 PROG = 'tsic-flood'
 INTERFACES = ('socketcan', 'udp_multicast', 'virtual')
@@ -58,6 +65,10 @@ MAX_BACKLOG_S = 0.1
 guest wakes a sleeper tens of ms late as a matter of course (at 10 ms, a third of a
 flood's schedule there was skipped); a hypervisor stall of ~90 ms is still caught up."""
 EXIT_NOTHING_SENT = 1
+CYCLIC_SEQUENCE = 512
+"""Frames of the seed's sequence a `--cyclic` flood repeats."""
+BCM_MAX_FRAMES = 256
+"""Frames one task of the kernel's broadcast manager holds (MAX_NFRAMES of af_can's bcm)."""
 MAX_DLC = 8
 ID_COUNT = 0x800  # 11-bit identifiers
 
@@ -193,6 +204,9 @@ class FloodResult:
     target_load: float
     target_rate_hz: float
     interrupted: bool = False
+    sender: str = 'python'
+    """'python' (paced here) or 'cyclic' (python-can's cyclic tasks: the kernel's on
+    socketcan); a cyclic flood counts its schedule, not what the bus took."""
 
     @property
     def rate_hz(self) -> float:
@@ -219,6 +233,8 @@ def format_summary(result: FloodResult) -> str:
             f'{100 * r.target_load:.1f} %), {r.send_failures} send failures')
     if r.skipped_s > 0:
         line += f', {r.skipped_s:.3f} s of schedule skipped after stalls'
+    if r.sender != 'python':
+        line += f', sent by {r.sender} tasks (the schedule: refusals are not known)'
     return line + (', interrupted' if r.interrupted else '')
 
 
@@ -288,6 +304,87 @@ def flood(bus, config: FloodConfig, clock=time.monotonic, sleep=time.sleep) -> F
                        interrupted=interrupted)
 
 
+class CyclicTask(NamedTuple):
+    """One cyclic task: one id's frames of the sequence, sent in turn every `period_s`."""
+
+    arbitration_id: int
+    frames: Tuple[FloodFrame, ...]
+    period_s: float
+
+
+def cyclic_plan(config: FloodConfig, sequence: int = CYCLIC_SEQUENCE) -> Tuple[CyclicTask, ...]:
+    """The first `sequence` frames of `config`'s seed as cyclic tasks, one per id (a
+    python-can cyclic task sends one id; a kernel task holds BCM_MAX_FRAMES at most).
+
+    The sequence's frames take T = (their bits) / (load·bitrate) s; a task holding n of
+    them sends one every T/n s, so that together they repeat the sequence's mix every T,
+    at the load (each id at its share, each frame in its turn).
+    """
+    source = FrameSource(config.node_id, config.own_ids, config.seed)
+    by_id: Dict[int, list] = {}
+    for _ in range(sequence):
+        frame = source.next_frame()
+        by_id.setdefault(frame.arbitration_id, []).append(frame)
+    cycle_s = sum(f.bits for frames in by_id.values() for f in frames) / config.bits_per_s
+    tasks = []
+    for arbitration_id, frames in by_id.items():
+        for k in range(0, len(frames), BCM_MAX_FRAMES):
+            chunk = tuple(frames[k:k + BCM_MAX_FRAMES])
+            tasks.append(CyclicTask(arbitration_id, chunk, cycle_s / len(chunk)))
+    return tuple(tasks)
+
+
+def flood_cyclic(bus, config: FloodConfig, sequence: int = CYCLIC_SEQUENCE,
+                 clock=time.monotonic, sleep=time.sleep) -> FloodResult:
+    """Flood `bus` with python-can cyclic tasks (:func:`cyclic_plan`) for
+    `config.duration_s`; on socketcan the kernel sends them. A KeyboardInterrupt ends it
+    early (`interrupted`). The result counts the frames the tasks were due to send by the
+    end: the kernel does not tell which a full queue refused.
+
+    :param bus: an open :class:`can.BusABC`
+    :raises TransportError: if the bus refuses a task
+    """
+    import can
+
+    plan = cyclic_plan(config, sequence)
+    started = []
+    interrupted = False
+    t0 = clock()
+    try:
+        for task in plan:
+            messages = [can.Message(arbitration_id=task.arbitration_id, data=f.data,
+                                    is_extended_id=False) for f in task.frames]
+            try:
+                started.append(bus.send_periodic(messages, task.period_s,
+                                                 duration=config.duration_s))
+            except (can.CanError, OSError, ValueError) as exc:
+                raise TransportError(f'{bus.channel_info}: a cyclic task of id '
+                                     f'0x{task.arbitration_id:03X} refused: {exc}') from exc
+        end = t0 + config.duration_s
+        while (now := clock()) < end:
+            sleep(min(0.1, end - now))
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        now = clock()
+        for task in started:
+            task.stop()
+    elapsed_s = max(0.0, min(now, t0 + config.duration_s) - t0)
+    sent = own = bits = 0
+    for task in plan:
+        due = min(int(elapsed_s / task.period_s), int(config.duration_s / task.period_s))
+        turns, rest = divmod(due, len(task.frames))
+        for k, frame in enumerate(task.frames):
+            n = turns + (k < rest)
+            sent += n
+            own += n * frame.own
+            bits += n * frame.bits
+    return FloodResult(frames_sent=sent, own_frames=own, send_failures=0, bits_sent=bits,
+                       elapsed_s=elapsed_s, skipped_s=0.0, bitrate=config.bitrate,
+                       target_load=config.load, target_rate_hz=config.nominal_rate_hz,
+                       interrupted=interrupted, sender='cyclic')
+
+
 def open_bus(interface: str, channel: str, port: int = 0):
     """Open a python-can bus (its config files ignored, as the nodes do).
 
@@ -346,6 +443,9 @@ def build_parser():
                    help='node id of the contract ids (default %(default)s)')
     p.add_argument('--seed', type=_number(0, 2**63 - 1, integer=True), default=0,
                    help='seed of the frame sequence (default %(default)s)')
+    p.add_argument('--cyclic', action='store_true',
+                   help="python-can's cyclic tasks send the flood (socketcan: the kernel's "
+                        'broadcast manager), not Python paced here')
     p.add_argument('--json', action='store_true', help='the summary as JSON on stdout')
     return p
 
@@ -376,7 +476,7 @@ def _main(argv):
                          own_ids=args.own_ids, node_id=args.node_id, seed=args.seed)
     bus = open_bus(args.interface, args.channel, args.port or 0)
     try:
-        result = flood(bus, config)
+        result = (flood_cyclic if args.cyclic else flood)(bus, config)
     finally:
         bus.shutdown()
     if args.json:

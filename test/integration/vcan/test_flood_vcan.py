@@ -5,10 +5,9 @@ The controller runs in lockstep (`free_run`), as in test_loop_vcan: the guest's 
 runs some tens of cycles per wall second, so a flood paced on the wall clock is many
 frames per loop cycle here (a real 1 kHz loop sees ~0.9 at 10 % of 1 Mbit/s); the test
 prints the ratio. A move of the joint (out and back) runs three times at 10 %: without
-the flood, during it, after it; then a flood at 100 % of 1 Mbit/s. vcan has neither
-bitrate nor arbitration: "100 %" is what a 1 Mbit/s bus would carry, which the flooder
-in the guest cannot reach, so there it sends back to back, as fast as it can, and the
-rate it reached is printed. That does not fault the controller here (see the test).
+the flood, during it, after it. Then the bus at 100 %: vcan has no bitrate, so a token
+bucket (`tc`'s tbf, :class:`ShapedBus`) gives vcan0 the capacity of a 1 Mbit/s bus in
+loop time, and the flooder offers more than that; the joint must fault and recover.
 
 Every wait is a condition with a timeout (the guest is ~17x slower than the host).
 """
@@ -31,6 +30,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+from tsic_ros.tools.flood import frame_bits
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(
     os.path.abspath(__file__)))))
@@ -184,14 +185,16 @@ class FloodRun:
             self._baseline = states, loop_rate_hz(states, time.monotonic() - wall0)
         return self._baseline
 
-    def flood(self, load, bitrate=1_000_000, own_ids=0.5, duration_s=FLOOD_CAP_S):
-        """Start `tsic-flood` on the bus (its JSON summary on stdout)."""
+    def flood(self, load, bitrate=1_000_000, own_ids=0.5, duration_s=FLOOD_CAP_S,
+              cyclic=False):
+        """Start `tsic-flood` on the bus (its JSON summary on stdout); `cyclic`: the
+        kernel sends it."""
         proc = subprocess.Popen(
             [os.path.join(BIN, 'tsic-flood'), '--interface', 'socketcan', '--channel',
              CHANNEL, '--load', str(load), '--bitrate', str(bitrate), '--own-ids',
              str(own_ids), '--node-id', str(NODE_ID), '--duration-s', str(duration_s),
-             '--seed', str(FLOOD_SEED), '--json'], env=self.env, cwd=ROOT,
-            stdout=subprocess.PIPE, text=True)
+             '--seed', str(FLOOD_SEED), '--json'] + ['--cyclic'] * cyclic, env=self.env,
+            cwd=ROOT, stdout=subprocess.PIPE, text=True)
         self.procs.append(proc)
         return proc
 
@@ -204,6 +207,7 @@ class FloodRun:
         if not wait:
             proc.send_signal(signal.SIGINT)
         out, _ = proc.communicate(timeout=60)
+        # -2: killed by the SIGINT before Python had its handler (still starting).
         assert proc.returncode in (0, 130), f'tsic-flood exited with {proc.returncode}'
         assert out, 'tsic-flood printed no summary: stopped before it flooded?'
         return json.loads(out)
@@ -288,7 +292,7 @@ def frames_per_cycle(summary, cycles, wall_s):
 
 def link_figures(values):
     keys = ('loop_rate_hz', 'missed_feedback', 'timeouts', 'stale', 'foreign', 'invalid',
-            'unknown_id', 'bad_dlc', 'rx')
+            'unknown_id', 'bad_dlc', 'rx', 'send_failures', 'tx_errors')
     return {k: values.get(k) for k in keys}
 
 
@@ -359,64 +363,127 @@ def test_a_10_percent_flood_is_counted_and_the_joint_tracks_through_it(run):
     # ones from where the one before left the joint in the backlash (up to 10 mrad off).
 
 
-def test_a_full_rate_flood_is_read_through_and_the_joint_tracks_after_it(run):
-    """"100 %": 1 Mbit/s on the wall clock, which the flooder cannot reach in the guest:
-    it sends back to back, as fast as it can, for FULL_LOAD_S while the joint holds.
+# A classical CAN frame in a SocketCAN socket buffer (struct can_frame), bytes: what the
+# kernel's traffic control counts per frame, whatever its DLC.
+CAN_MTU = 16
+# The transmit queue of a SocketCAN interface (txqueuelen of can0), frames.
+TX_QUEUE_FRAMES = 10
+# The bucket holds a few frames: what a bus in arbitration lets through back to back.
+BURST_FRAMES = 4
+# The flood runs until the fault, at most this long, wall s. The nodes still put most of
+# their frames on the bus (the controller lost 224 of ~1 600 sends in one run): the kernel's
+# flood comes in bursts in the guest, and between them the queue has room. So the fault
+# waits for loop.max_missed_cycles misses in a row: 30 and 36 s into the flood in two
+# runs, ~800 cycles, as if at random; 240 s leaves a margin of about e^-7.
+FULL_LOAD_CAP_S = 240.0
+# Loop time the joint stays faulted under the flood before the flood ends, s.
+FAULTED_HOLD_S = 0.02
+# What a full bus may be named for: the replies lost; the drive's watchdog, its torque
+# commands lost; its heartbeat lost.
+SILENT_REASONS = ('drive silent', 'drive answers stale', 'drive fault: command_timeout',
+                  'drive heartbeat lost')
 
-    On a real bus a saturated bus delays the drive's replies (they lose arbitration to
-    every lower id) until the controller faults `drive silent`. vcan has no arbitration
-    and the flooder here is no faster than the nodes read: measured, ~300 frames/s,
-    ~16 a loop cycle (more than the ~9 a saturated 1 Mbit/s bus carries per 1 ms cycle),
-    and no reply missed, so no fault to recover from. What holds is asserted: every frame
-    read and not believed, no fault, the torque within its limit, the joint still at its
-    hold during the flood and tracking as before after it.
+
+class ShapedBus:
+    """vcan with a bus's capacity: a token bucket (`tc` qdisc tbf) on `channel` passes
+    `frames_per_s` and queues TX_QUEUE_FRAMES more, as a real interface's transmit queue
+    does while the bus is busy; a frame sent to a full queue fails (ENOBUFS), for the
+    flooder and the nodes alike. vcan delivers a frame to the other sockets when it is
+    queued, so this emulates a full bus's lost frames, not its delay.
+    """
+
+    def __init__(self, channel, frames_per_s):
+        self.channel = channel
+        self.frames_per_s = frames_per_s
+        rate_bit_s = int(frames_per_s * CAN_MTU * 8)
+        subprocess.run(['tc', 'qdisc', 'replace', 'dev', channel, 'root', 'tbf',
+                        'rate', f'{rate_bit_s}bit', 'burst', str(BURST_FRAMES * CAN_MTU),
+                        'limit', str(TX_QUEUE_FRAMES * CAN_MTU)], check=True)
+
+    def stats(self):
+        """(frames passed, frames dropped) since the bucket was put on."""
+        out = subprocess.run(['tc', '-s', '-j', 'qdisc', 'show', 'dev', self.channel],
+                             check=True, capture_output=True, text=True).stdout
+        (qdisc,) = [q for q in json.loads(out) if q.get('kind') == 'tbf']
+        return int(qdisc['packets']), int(qdisc['drops'])
+
+    def close(self):
+        subprocess.run(['tc', 'qdisc', 'del', 'dev', self.channel, 'root'], check=True)
+
+
+def test_a_flood_past_the_bus_capacity_faults_the_joint_and_it_recovers(run):
+    """100 %: a bus that carries no more than 1 Mbit/s in loop time (as the 10 % flood is
+    scaled), and a flood of 1 Mbit/s on the wall clock, sent by the kernel (`--cyclic`:
+    Python in the guest sends ~300 frames/s, about the bus's capacity, and the nodes lost
+    only a few of their frames to it). As on a real interface whose transmit
+    queue a flooding process keeps full, the nodes' own frames are lost with the flood's,
+    replies go missing, and the controller must fault (`drive silent` or stale; the
+    drive's watchdog, which misses the torque commands, may name it first), hold the
+    torque at zero while faulted, keep publishing the joint, and, once the flood is over,
+    leave the fault by `~/reset_fault` and track as before on the same bus.
     """
     tau_max = float(controller_control()['tau_m_max_nm'])
     if run.states[-1]['fault']:  # left faulted by the test before: start from a clean loop
         run.spin_until(lambda: run.reset_fault()[0], 'a clean start', timeout_s=120.0)
         run.move('a move after the reset')
     without, rate = run.baseline()
-    before = run.latest_diagnostics(time.monotonic())
-    base = flood_seen(before[3])
-    proc = run.flood(1.0, duration_s=FULL_LOAD_S)
+    # 1 Mbit/s in loop time, in worst-case 8-byte frames: the contract's own frames (SYNC,
+    # TORQUE_CMD, FEEDBACK, TORQUE_SENSOR a cycle, ~4 of its 7.4) fill about half of it.
+    capacity = 1e6 * rate / 1e3 / frame_bits(8)
+    bus = ShapedBus(CHANNEL, capacity)
     try:
-        start_wall = time.monotonic()
-        run.spin_until(lambda: flood_seen(run.latest_diagnostics(start_wall)[3]) > base,
-                       'the flood to reach the controller')
-        first, flood_loop, seen_wall = len(run.states), run.now(), time.monotonic()
-        run.spin_until(lambda: proc.poll() is not None, 'the flood to end',
-                       timeout_s=FULL_LOAD_S + 120.0)
+        before = run.latest_diagnostics(time.monotonic())
+        first = len(run.states)
+        proc = run.flood(1.0, duration_s=FULL_LOAD_CAP_S, cyclic=True)
+        try:
+            start_wall = time.monotonic()
+            run.spin_until(lambda: flood_seen(run.latest_diagnostics(start_wall)[3])
+                           > flood_seen(before[3]), 'the flood to reach the controller')
+            arrived = run.diagnostics[-1]
+            # The bus alone, with the nodes' own frames, faulted nothing.
+            assert arrived[1] in (0, 1), (arrived[2], link_figures(arrived[3]), bus.stats())
+            start_wall = time.monotonic()
+            run.spin_until(lambda: run.states[-1]['fault'], 'the fault under the flood',
+                           timeout_s=FULL_LOAD_CAP_S)
+            detect_wall, detect_loop = time.monotonic(), run.now()
+            run.spin_until(lambda: run.now() >= detect_loop + FAULTED_HOLD_S,
+                           'the joint published while faulted')
+            fault_diag = run.latest_diagnostics(detect_wall)
+        finally:
+            summary = run.stop_flood(proc)
+        flooded = run.states[first:]
+        passed, dropped = bus.stats()
+        detected = next(i for i, s in enumerate(flooded) if s['fault'])
+        after_detection = flooded[detected:]
+        # The flood is over: the reset is refused while the drive is still silent.
+        run.spin_until(lambda: run.reset_fault()[0], 'the reset after the flood',
+                       timeout_s=120.0)
+        recovered_diag = run.latest_diagnostics(time.monotonic())
+        after = run.move('the move after the recovery')
+        passed_after, dropped_after = bus.stats()
     finally:
-        summary = run.stop_flood(proc, wait=True)
-    held = run.states[first:]
-    flood_cycles, flood_wall = (run.now() - flood_loop) * 1e3, time.monotonic() - seen_wall
-    after = run.move('the move after the flood')
-    diag = run.latest_diagnostics(time.monotonic())  # every frame of the flood read by now
-    counted = bad_frames(diag[3])[0] - bad_frames(before[3])[0]
+        bus.close()
     rms = {'without': tracking(without), 'after': tracking(after)}
-    # The joint may still be settling from the move before (a few mrad): judged against
-    # where it was when the flood came.
-    errors = [abs(s['theta_cmd_rad'] - s['theta_l_rad']) for s in held]
-    hold_err = max(errors)
-    peak = max(peak_torque(held), peak_torque(after))
-    print(f'100 % flood (loop {rate:.0f} cycles/s without it): '
-          + describe_flood(summary, flood_cycles, flood_wall), flush=True)
-    print(f'  bad frames counted {counted}; link before {link_figures(before[3])}, after '
-          f'{link_figures(diag[3])}; /diagnostics: {diag[2]}', flush=True)
-    print(f'  hold error under it {errors[0]:.2e} rad at first, {hold_err:.2e} at most; '
-          'tracking RMSE / max |e| (rad): '
-          + ', '.join(f'{n} {r:.2e} / {m:.2e}' for n, (r, m) in rms.items())
-          + f'; peak |tau_m| {peak:.3f} N·m', flush=True)
-    assert summary['frames_sent'] > 0 and summary['send_failures'] == 0
-    assert not summary['interrupted']
-    # Back to back, the controller's socket queue overflows and the kernel drops what it
-    # cannot hold before anyone reads it (3 704 of 3 985 counted in one clean-clone CI
-    # run, 93 %; 95 % or more in others): what it did see, it did not believe, and the
-    # 10 % flood above counts every frame. At least half is seen here.
-    assert counted >= 0.5 * summary['frames_sent']
-    assert diag[1] in (0, 1) and int(diag[3]['timeouts']) == 0, diag[2]
-    assert not any(s['fault'] for s in held + after)
-    assert peak <= tau_max + 1e-9
-    assert len(held) > 20 and hold_err <= errors[0] + 1e-3
+    peak_after_detection = peak_torque(after_detection)
+    print(f'100 % flood on a bus of {capacity:.0f} frames/s (1 Mbit/s at the loop\'s '
+          f'{rate:.0f} cycles/s): the kernel was to send {summary["frames_sent"]} frames in '
+          f'{summary["elapsed_s"]:.1f} s ({summary["rate_hz"]:.0f}/s); the bus passed '
+          f'{passed} frames of all senders, dropped {dropped}; fault after '
+          f'{detect_wall - start_wall:.1f} s wall, {len(flooded[:detected])} cycles: '
+          f'{fault_diag[2]}', flush=True)
+    print(f'  link at the fault {link_figures(fault_diag[3])}; peak |tau_m| after detection '
+          f'{peak_after_detection:.3g} N·m over {len(after_detection)} cycles; after the '
+          f'reset: {recovered_diag[2]}; dropped after it {dropped_after - dropped}', flush=True)
+    print('  tracking RMSE / max |e| (rad): '
+          + ', '.join(f'{n} {r:.2e} / {m:.2e}' for n, (r, m) in rms.items()), flush=True)
+    # The flood offered more than the bus carries, and frames were lost.
+    assert summary['rate_hz'] > 2 * capacity and dropped > 0
+    # A fault of the bus's making, not a forged frame believed.
+    assert fault_diag[1] == 2 and fault_diag[2].startswith(SILENT_REASONS), fault_diag[2]
+    assert len(after_detection) > 1 and peak_after_detection == 0.0
+    assert all(s['fault'] for s in after_detection)
+    assert max(peak_torque(flooded), peak_torque(after)) <= tau_max + 1e-9
+    assert recovered_diag[1] in (0, 1), recovered_diag[2]
+    assert not any(s['fault'] for s in after)
     assert rms['after'][0] <= 1.2 * rms['without'][0] + 1e-4, rms
     assert rms['after'][1] <= 1.2 * rms['without'][1] + 2e-4, rms
