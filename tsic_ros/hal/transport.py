@@ -16,6 +16,10 @@ kernel's ``can_change_state`` reports every change of state: ``CAN_ERR_BUSOFF``;
 ``data[1]``; ``CAN_ERR_RESTARTED`` after a restart from bus-off. The latest report is the
 state (:func:`bus_state_of`).
 
+On ``udp_multicast`` it reads and writes python-can's datagrams on the bus's socket itself
+and drops its own looped-back frames before decoding them (:mod:`~tsic_ros.hal.udp_wire`),
+so that every interface hands up only the other nodes' frames.
+
 Not thread-safe: one transport per thread (on ``virtual`` and ``socketcan`` every open bus
 sees every frame the others send, so each endpoint opens its own).
 """
@@ -27,10 +31,15 @@ from typing import Any, Dict, List, NamedTuple, Optional
 import can
 
 from tsic_ros.exceptions import TransportError
+from tsic_ros.hal import udp_wire
 
 # What python-can and its backends raise on open / read / write; wrapped in TransportError.
 _CAN_ERRORS = (can.CanError, OSError, ValueError, TypeError, NotImplementedError,
                ImportError, AttributeError)
+# ... and what the udp_multicast wire raises on a datagram that is no frame.
+_WIRE_ERRORS = _CAN_ERRORS + udp_wire.DATAGRAM_ERRORS
+# python-can's default udp_multicast port (UdpMulticastBus(port=43113)).
+UDP_MULTICAST_PORT = 43113
 
 
 # linux/can/error.h: the error class, in the id of an error frame ...
@@ -208,6 +217,19 @@ class CanTransport:
                 interface=interface, channel=channel, ignore_config=True, **bus_kwargs)
         except _CAN_ERRORS as exc:
             raise TransportError(f'cannot open CAN bus {self.name}: {exc}') from exc
+        self._wire = None
+        # udp_multicast: the frames on python-can's socket without python-can, and this
+        # transport's own frames dropped (hal.udp_wire). Not where a subclass hooks the
+        # backend (the tests' failing buses): that goes through python-can, as before.
+        cls = type(self)
+        if (interface == 'udp_multicast' and 'can_filters' not in bus_kwargs
+                and cls._send_backend is _SEND_BACKEND and cls._recv_backend is _RECV_BACKEND):
+            try:
+                self._wire = udp_wire.UdpWire(self._bus.fileno(), channel,
+                                              bus_kwargs.get('port', UDP_MULTICAST_PORT))
+            except OSError as exc:
+                self.close()
+                raise TransportError(f'cannot open CAN bus {self.name}: {exc}') from exc
 
     # --- backend hooks (overridden by tests to inject failures) ---------------------------
 
@@ -242,9 +264,14 @@ class CanTransport:
         if self._bus is None:
             raise TransportError(f'CAN bus {self.name} is closed')
         try:
-            message = can.Message(arbitration_id=arbitration_id, data=data,
-                                  is_extended_id=False, check=True)
-            self._send_backend(message)
+            wire = self._wire
+            if wire is not None and type(arbitration_id) is int \
+                    and 0 <= arbitration_id <= 0x7FF and len(data) <= 8:
+                wire.send(arbitration_id, data)
+            else:  # python-can checks (and refuses) what the wire was not given
+                message = can.Message(arbitration_id=arbitration_id, data=data,
+                                      is_extended_id=False, check=True)
+                self._send_backend(message)
         except _CAN_ERRORS as exc:
             self.counters.tx_errors += 1
             ident = (f'0x{arbitration_id:03X}' if isinstance(arbitration_id, int)
@@ -287,10 +314,11 @@ class CanTransport:
                 deadline = time.monotonic() + timeout_s
             else:
                 timeout_s = 0.0  # a late caller's negative remainder means poll
+        receive = self._recv_backend if self._wire is None else self._wire.recv
         while True:
             try:
-                message = self._recv_backend(timeout_s)
-            except _CAN_ERRORS as exc:
+                message = receive(timeout_s)
+            except _WIRE_ERRORS as exc:
                 self.counters.rx_errors += 1
                 raise TransportError(f'CAN bus {self.name}: receive failed: {exc}') from exc
             if message is None:
@@ -342,6 +370,9 @@ class CanTransport:
     def close(self) -> None:
         """Shut the bus down; calling it again does nothing."""
         bus, self._bus = self._bus, None
+        wire, self._wire = getattr(self, '_wire', None), None
+        if wire is not None:
+            wire.close()
         if bus is not None:
             try:
                 bus.shutdown()
@@ -357,3 +388,7 @@ class CanTransport:
     def __repr__(self) -> str:
         state = 'closed' if self.closed else 'open'
         return f'CanTransport({self.name!r}, {state})'
+
+
+_SEND_BACKEND = CanTransport._send_backend
+_RECV_BACKEND = CanTransport._recv_backend
