@@ -95,11 +95,11 @@ class MessageTemplate:
         if data[1] != 1:
             raise RuntimeError('expected little-endian CDR')
         offsets = [data.find(_F64.pack(value)) for value in markers]
-        if min(offsets) < 4:
+        if offsets and min(offsets) < 4:  # n = 0: a stamp alone (rosgraph_msgs/Clock)
             raise RuntimeError('cannot locate a value in the serialized message')
         self._buffer = bytearray(data)
         self._offsets = offsets
-        contiguous = all(b - a == 8 for a, b in zip(offsets, offsets[1:]))
+        contiguous = bool(offsets) and all(b - a == 8 for a, b in zip(offsets, offsets[1:]))
         self._block = struct.Struct(f'<{n}d') if contiguous else None
         check = [-(value + 0.5) for value in markers]
         decoded = deserialize_message(self.render(12, 345, check), type(msg))

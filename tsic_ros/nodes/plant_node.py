@@ -112,6 +112,13 @@ class PlantNode(Node):
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         self._pub_truth = self.create_publisher(JointState, topics.GROUND_TRUTH, qos)
         self._pub_clock = self.create_publisher(Clock, topics.CLOCK, qos)
+        # Serialized once, stamp and values patched in: 6 us a ground truth against 31 for
+        # a JointState built and serialized, all of it GIL held beside the bus thread.
+        labels = topics.GROUND_TRUTH_LABELS
+        self._truth_bytes = messages.MessageTemplate(
+            lambda stamp, v: messages.labelled(stamp, labels, v), len(labels), 765432.0)
+        self._clock_bytes = messages.MessageTemplate(lambda stamp, _v: Clock(clock=stamp), 0,
+                                                     0.0)
         self._read_rates()
         self.add_on_set_parameters_callback(self._validate)
         self.add_post_set_parameters_callback(self._apply)
@@ -228,12 +235,11 @@ class PlantNode(Node):
 
     def _publish_period(self, item):
         t_s, clock, truth = item
-        stamp = messages.time_msg(t_s)
+        sec, nanosec = messages.stamp_parts(t_s)
         if clock:
-            self._pub_clock.publish(Clock(clock=stamp))
+            self._pub_clock.publish(self._clock_bytes.render(sec, nanosec, ()))
         if truth is not None:
-            self._pub_truth.publish(messages.labelled(stamp, topics.GROUND_TRUTH_LABELS,
-                                                      truth))
+            self._pub_truth.publish(self._truth_bytes.render(sec, nanosec, truth))
 
     def close(self):
         """Stop answering SYNC and close the bus (idempotent): the drive goes silent."""
