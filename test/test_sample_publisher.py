@@ -364,3 +364,22 @@ def test_threaded_through_a_real_rclpy_node():
         node.destroy_node()
     finally:
         rclpy.try_shutdown(context=context)
+
+
+def test_templates_render_what_the_builders_build():
+    # The plant's ground truth and /clock go out as these bytes (plant_node).
+    from builtin_interfaces.msg import Time
+    from rosgraph_msgs.msg import Clock
+
+    labels = topics.GROUND_TRUTH_LABELS
+    truth = messages.MessageTemplate(lambda stamp, v: messages.labelled(stamp, labels, v),
+                                     len(labels), 765432.0)
+    values = (0.25, -1.5, 3.0, float('nan'), 0.0, -2e-9)
+    got = deserialize_message(truth.render(7, 123456789, values), type(truth.type()))
+    want = messages.labelled(messages.time_msg(7.123456789), labels, values)
+    assert got.header.stamp == want.header.stamp and list(got.name) == list(want.name)
+    assert [repr(v) for v in got.position] == [repr(v) for v in want.position]
+    clock = messages.MessageTemplate(lambda stamp, _v: Clock(clock=stamp), 0, 0.0)
+    for sec, nanosec in ((0, 0), (1_700_000_000, 999_999_999)):
+        assert clock.render(sec, nanosec, ()) == serialize_message(
+            Clock(clock=Time(sec=sec, nanosec=nanosec)))
