@@ -12,9 +12,9 @@ a third of its time in sending and another third in receiving, half of it its ow
 :class:`UdpWire` moves the same datagrams (byte for byte what python-can sends, so that
 python-can buses on the group still understand them) on the socket python-can opened and
 joined: a receive is a `poll` that does not wait and one `recv` when a frame is waiting
-(a `select` only when none is), a map unpacked, no `can.Message`; and the datagrams it sent itself are
-dropped before unpacking, as SocketCAN and python-can's `virtual` do not echo a socket's
-own frames either.
+(a `select` only when none is), a map unpacked, no `can.Message`; and the datagrams it
+sent itself are dropped before unpacking, as SocketCAN and python-can's `virtual` do not
+echo a socket's own frames either.
 """
 
 import os
