@@ -178,11 +178,68 @@ class ResetFault:
         self.done.set()
 
 
+class LatenessWindow:
+    """The lateness of the last `window` cycles: O(1) a cycle, its percentiles from
+    whole-microsecond bins and its maximum from a monotonic queue, without a sort.
+    Sorting the window (4096 floats: one C call of ~0.5 ms that holds the GIL throughout)
+    for each 1 Hz /diagnostics stalled the loop thread of a 1 kHz rig once a second.
+
+    :param window: cycles kept
+    :param max_us: the last bin holds this lateness and more, µs
+    """
+
+    def __init__(self, window=4096, max_us=20_000):
+        self._bins = collections.deque(maxlen=window)
+        self._counts = [0] * (max_us + 1)
+        self._max_bin = max_us
+        self._added = 0
+        # (index, lateness s), the lateness decreasing: the window's largest is first.
+        self._peaks = collections.deque()
+
+    def add(self, lateness_s):
+        """One cycle's lateness, s (below 0 counts as 0 in the bins)."""
+        bins = self._bins
+        if len(bins) == bins.maxlen:
+            self._counts[bins[0]] -= 1
+        b = min(self._max_bin, max(0, int(lateness_s * 1e6)))
+        bins.append(b)
+        self._counts[b] += 1
+        peaks, i = self._peaks, self._added
+        while peaks and peaks[-1][1] <= lateness_s:
+            peaks.pop()
+        peaks.append((i, lateness_s))
+        if peaks[0][0] <= i - bins.maxlen:
+            peaks.popleft()
+        self._added = i + 1
+
+    def __len__(self):
+        return len(self._bins)
+
+    def percentile_us(self, q):
+        """The q-quantile (0..1) of the window, µs down to its bin (0.0 if empty): the
+        value at index int(q·n) of the sorted window, as a sort would give it."""
+        n = len(self._bins)
+        if not n:
+            return 0.0
+        rank = min(n - 1, int(q * n))
+        seen = 0
+        # Interpreted code, not one C call: the GIL can change hands in it.
+        for b, count in enumerate(self._counts):
+            seen += count
+            if seen > rank:
+                return float(b)
+        return float(self._max_bin)
+
+    def max_us(self):
+        """The largest lateness of the window, µs (0.0 if empty)."""
+        return self._peaks[0][1] * 1e6 if self._peaks else 0.0
+
+
 class LoopStats:
     """Lateness of each cycle's start behind its deadline, and the loop's counters."""
 
     def __init__(self, window=4096):
-        self.lateness_s = collections.deque(maxlen=window)
+        self.lateness = LatenessWindow(window)
         self.cycles = 0
         self.missed_deadlines = 0
         self.overruns = 0
@@ -195,17 +252,14 @@ class LoopStats:
         self.started_wall_s = None
 
     def summary(self, period_s):
-        late = sorted(self.lateness_s)
-
-        def pct(q):
-            return late[min(len(late) - 1, int(q * len(late)))] * 1e6 if late else 0.0
-
+        late = self.lateness
         elapsed = (time.monotonic() - self.started_wall_s) if self.started_wall_s else 0.0
         return {
             'cycles': self.cycles,
             'loop_rate_hz': self.cycles / elapsed if elapsed > 0 else 0.0,
-            'lateness_p50_us': pct(0.5), 'lateness_p99_us': pct(0.99),
-            'lateness_max_us': late[-1] * 1e6 if late else 0.0,
+            'lateness_p50_us': late.percentile_us(0.5),
+            'lateness_p99_us': late.percentile_us(0.99),
+            'lateness_max_us': late.max_us(),
             'deadline_misses': self.missed_deadlines,
             'overruns': self.overruns,
             'longest_overrun_streak': self.longest_overrun_streak,
@@ -343,7 +397,7 @@ class ControlLoop:
             while not stop.is_set() and (cycles is None or ran < cycles):
                 if timer:
                     k, late = pacer.wait_next()
-                    stats.lateness_s.append(late)
+                    stats.lateness.add(late)
                     stats.missed_deadlines = pacer.missed
                 self.run_cycle(k)
                 k += 1

@@ -1,0 +1,57 @@
+"""LatenessWindow (runtime/control_loop.py): the loop's lateness figures without a sort."""
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from tsic_ros.runtime.control_loop import LatenessWindow, LoopStats
+
+LATENESS_S = st.floats(min_value=-1e-3, max_value=0.05, allow_nan=False)
+
+
+def sorted_figures(window, max_us):
+    """What LoopStats gave by sorting the window: (p50, p99, max) µs, binned as the
+    window bins (whole µs, 0..max_us)."""
+    late = sorted(window)
+
+    def pct(q):
+        value = late[min(len(late) - 1, int(q * len(late)))]
+        return float(min(max_us, max(0, int(value * 1e6))))
+
+    return pct(0.5), pct(0.99), late[-1] * 1e6
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(LATENESS_S, min_size=1, max_size=300), st.integers(1, 64))
+def test_the_figures_are_those_of_the_sorted_window(values, window):
+    late = LatenessWindow(window=window, max_us=20_000)
+    for k, value in enumerate(values):
+        late.add(value)
+        kept = values[max(0, k + 1 - window):k + 1]
+        p50, p99, peak = sorted_figures(kept, 20_000)
+        assert len(late) == len(kept)
+        assert late.percentile_us(0.5) == p50
+        assert late.percentile_us(0.99) == p99
+        assert late.max_us() == peak
+
+
+def test_an_empty_window_reports_zero():
+    late = LatenessWindow()
+    assert (late.percentile_us(0.5), late.percentile_us(0.99), late.max_us()) == (0, 0, 0)
+
+
+def test_lateness_beyond_the_bins_is_in_the_last_and_the_maximum_exact():
+    late = LatenessWindow(window=4, max_us=100)
+    for value in (1e-5, 2e-5, 0.5):
+        late.add(value)
+    assert late.percentile_us(0.99) == 100.0
+    assert late.max_us() == 0.5e6
+
+
+def test_the_loop_stats_summary_takes_its_lateness_from_the_window():
+    stats = LoopStats(window=8)
+    for us in (10.5, 20.5, 30.5, 40.5):
+        stats.lateness.add(us * 1e-6)
+    summary = stats.summary(1e-3)
+    assert summary['lateness_p50_us'] == 30.0  # index 2 of 4, down to its µs
+    assert summary['lateness_max_us'] == pytest.approx(40.5)
