@@ -373,8 +373,8 @@ BURST_FRAMES = 4
 # The flood runs until the fault, at most this long, wall s. The nodes still put most of
 # their frames on the bus (the controller lost 224 of ~1 600 sends in one run): the kernel's
 # flood comes in bursts in the guest, and between them the queue has room. So the fault
-# waits for loop.max_missed_cycles misses in a row: 30 and 36 s into the flood in two
-# runs, ~800 cycles, as if at random; 240 s leaves a margin of about e^-7.
+# waits for loop.max_missed_cycles misses in a row: 30 and 45 s into the flood in two
+# runs, ~800 cycles, as if at random; 240 s leaves a margin of about e^-6.
 FULL_LOAD_CAP_S = 240.0
 # Loop time the joint stays faulted under the flood before the flood ends, s.
 FAULTED_HOLD_S = 0.02
