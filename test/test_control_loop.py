@@ -9,14 +9,14 @@ from tsic_ros.runtime.control_loop import LatenessWindow, LoopStats
 LATENESS_S = st.floats(min_value=-1e-3, max_value=0.05, allow_nan=False)
 
 
-def sorted_figures(window, max_us):
+def sorted_figures(window, top_bin_us):
     """What LoopStats gave by sorting the window: (p50, p99, max) µs, binned as the
-    window bins (whole µs, 0..max_us)."""
+    window bins (whole µs, 0..top_bin_us)."""
     late = sorted(window)
 
     def pct(q):
         value = late[min(len(late) - 1, int(q * len(late)))]
-        return float(min(max_us, max(0, int(value * 1e6))))
+        return float(min(top_bin_us, max(0, int(value * 1e6))))
 
     return pct(0.5), pct(0.99), late[-1] * 1e6
 
@@ -24,7 +24,7 @@ def sorted_figures(window, max_us):
 @settings(max_examples=200, deadline=None)
 @given(st.lists(LATENESS_S, min_size=1, max_size=300), st.integers(1, 64))
 def test_the_figures_are_those_of_the_sorted_window(values, window):
-    late = LatenessWindow(window=window, max_us=20_000)
+    late = LatenessWindow(window=window, top_bin_us=20_000)
     for k, value in enumerate(values):
         late.add(value)
         kept = values[max(0, k + 1 - window):k + 1]
@@ -41,7 +41,7 @@ def test_an_empty_window_reports_zero():
 
 
 def test_lateness_beyond_the_bins_is_in_the_last_and_the_maximum_exact():
-    late = LatenessWindow(window=4, max_us=100)
+    late = LatenessWindow(window=4, top_bin_us=100)
     for value in (1e-5, 2e-5, 0.5):
         late.add(value)
     assert late.percentile_us(0.99) == 100.0

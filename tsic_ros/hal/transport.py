@@ -38,8 +38,6 @@ _CAN_ERRORS = (can.CanError, OSError, ValueError, TypeError, NotImplementedError
                ImportError, AttributeError)
 # ... and what the udp_multicast wire raises on a datagram that is no frame.
 _WIRE_ERRORS = _CAN_ERRORS + udp_wire.DATAGRAM_ERRORS
-# python-can's default udp_multicast port (UdpMulticastBus(port=43113)).
-UDP_MULTICAST_PORT = 43113
 
 
 # linux/can/error.h: the error class, in the id of an error frame ...
@@ -225,8 +223,7 @@ class CanTransport:
         if (interface == 'udp_multicast' and 'can_filters' not in bus_kwargs
                 and cls._send_backend is _SEND_BACKEND and cls._recv_backend is _RECV_BACKEND):
             try:
-                self._wire = udp_wire.UdpWire(self._bus.fileno(), channel,
-                                              bus_kwargs.get('port', UDP_MULTICAST_PORT))
+                self._wire = udp_wire.UdpWire(self._bus.fileno(), channel)
             except OSError as exc:
                 self.close()
                 raise TransportError(f'cannot open CAN bus {self.name}: {exc}') from exc

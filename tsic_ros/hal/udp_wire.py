@@ -59,16 +59,16 @@ class UdpWire:
 
     :param fileno: the socket of an open python-can `udp_multicast` bus (`bus.fileno()`);
         this object works on a duplicate of it and leaves the original to the bus
-    :param group: the bus's multicast group (its channel)
-    :param port: its UDP port
+    :param group: the bus's multicast group (its channel); its port is the one python-can
+        bound the socket to
     :raises OSError: if the socket cannot be duplicated
     """
 
-    def __init__(self, fileno, group, port):
+    def __init__(self, fileno, group):
         self._sock = socket.socket(fileno=os.dup(fileno))
         self._poll = select.poll()
         self._poll.register(self._sock, select.POLLIN)
-        self._destination = (group, port)
+        self._destination = (group, self._sock.getsockname()[1])
         self._own = {}
         self.own_dropped = 0
         """Own datagrams received back and dropped undecoded."""

@@ -185,13 +185,13 @@ class LatenessWindow:
     for each 1 Hz /diagnostics stalled the loop thread of a 1 kHz rig once a second.
 
     :param window: cycles kept
-    :param max_us: the last bin holds this lateness and more, µs
+    :param top_bin_us: the last bin holds this lateness and more, µs
     """
 
-    def __init__(self, window=4096, max_us=20_000):
+    def __init__(self, window=4096, top_bin_us=20_000):
         self._bins = collections.deque(maxlen=window)
-        self._counts = [0] * (max_us + 1)
-        self._max_bin = max_us
+        self._counts = [0] * (top_bin_us + 1)
+        self._max_bin = top_bin_us
         self._added = 0
         # (index, lateness s), the lateness decreasing: the window's largest is first.
         self._peaks = collections.deque()

@@ -26,8 +26,8 @@ guest) sends back to back, as fast as it can; the achieved rate says how fast th
 `--cyclic` hands the flood to python-can's cyclic tasks instead (:func:`flood_cyclic`):
 the first CYCLIC_SEQUENCE frames of the seed, sent over and over at the load's rate. On
 socketcan the kernel's broadcast manager (CAN_BCM) sends them, so the rate is not bound
-by Python: the QEMU guest's Python sends ~300 frames/s, its kernel the 9 000 of a
-1 Mbit/s bus. The kernel does not say which frames a full transmit queue refused: the
+by Python: in the QEMU guest Python sent ~300 frames/s, the kernel ~7 300 of a 1 Mbit/s
+bus's 9 000. The kernel does not say which frames a full transmit queue refused: the
 summary counts the schedule (`send_failures` 0); `tc -s qdisc` has the drops.
 
 udp_multicast: `--channel` must be an interface-local IPv6 group (ff11::/16, as

@@ -460,7 +460,7 @@ def test_a_flood_past_the_bus_capacity_faults_the_joint_and_it_recovers(run):
                        timeout_s=120.0)
         recovered_diag = run.latest_diagnostics(time.monotonic())
         after = run.move('the move after the recovery')
-        passed_after, dropped_after = bus.stats()
+        _, dropped_after = bus.stats()
     finally:
         bus.close()
     rms = {'without': tracking(without), 'after': tracking(after)}
