@@ -79,3 +79,49 @@ def test_inject_parameters_are_declared_with_ranges_and_validated(bench):
         assert not result.successful and name.split('.')[1] in result.reason, name
     assert plant.get_parameter('inject.mode').value == 'none'
     assert plant.drive.inject.mode == 'none'
+
+
+def test_in_real_time_the_drive_answers_from_its_own_process(request):
+    """`realtime`: the drive runs in a process of its own (runtime.drive_process); the node
+    publishes its ground truth and hands it `inject.*` live; closing ends the process."""
+    from sensor_msgs.msg import JointState
+
+    from tsic_ros import topics
+
+    key = abs(hash(request.node.name)) % 4000
+    group, port = f'ff11::7473:{os.getpid() & 0xFFFF:x}:{key:x}', 54000 + key
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    plant = PlantNode(context=context, parameter_overrides=[
+        Parameter('can.interface', value='udp_multicast'), Parameter('can.channel', value=group),
+        Parameter('can.port', value=port), Parameter('realtime', value=True)])
+    probe = rclpy.create_node('probe', context=context)
+    truths = []
+    probe.create_subscription(JointState, topics.GROUND_TRUTH, truths.append, 1000)
+    executor = rclpy.executors.SingleThreadedExecutor(context=context)
+    executor.add_node(probe)
+    transport = CanTransport('udp_multicast', group, port=port)
+    link = DriveLink(transport, 1)
+    try:
+        assert plant.drive is None  # not in this process
+        child = plant.drive_process.pid
+        wait_for(lambda: cycle(link, 0.5).feedback_ok, 10, 'the drive process to answer')
+
+        def spin_cycle(condition):
+            cycle(link, 0.5)
+            executor.spin_once(timeout_sec=0.001)
+            return condition()
+        wait_for(lambda: spin_cycle(lambda: len(truths) >= 20), 20, 'its ground truth')
+        assert list(truths[-1].name) == list(topics.GROUND_TRUTH_LABELS)
+        assert plant.set_parameters([Parameter('inject.emcy_code', value=2),
+                                     Parameter('inject.mode', value='emcy')])[0].successful
+        wait_for(lambda: cycle(link).drive_state == DriveState.FAULT, 10, 'the injected fault')
+        assert link.fault_code == FaultCode.OVERCURRENT
+    finally:
+        transport.close()
+        plant.destroy_node()
+        probe.destroy_node()
+        rclpy.try_shutdown(context=context)
+    assert not plant.drive_process.alive
+    with pytest.raises(ProcessLookupError):
+        os.kill(child, 0)

@@ -36,7 +36,7 @@ from tsic_ros.control.joint_controller import STRUCTURAL, JointController
 from tsic_ros.exceptions import ConfigError, TsicError
 from tsic_ros.nodes import messages, ros_params
 from tsic_ros.nodes.sample_publisher import SamplePublisher, publisher_priority
-from tsic_ros.runtime import sections
+from tsic_ros.runtime import realtime, sections
 from tsic_ros.runtime.control_loop import ControlLoop, Follow, Hold, ResetFault, Retune
 
 # This node's parameter sections (runtime.sections builds them; `control.ts_s` is not a
@@ -85,6 +85,10 @@ class ControllerNode(Node):
         self._configure_error = None
         self.rejected_inputs = 0
         self.clipped_inputs = 0
+        self.executor_realtime = 'not applied'
+        """What the thread spinning this node got of real time while a real-time loop
+        runs (SCHED_FIFO below the loop, heap frozen), else `not applied` or
+        `time-shared`."""
         self.add_on_set_parameters_callback(self._validate_parameters)
         self.add_post_set_parameters_callback(self._apply_parameters)
         self._pub_diag = self.create_publisher(DiagnosticArray, topics.DIAGNOSTICS, 10)
@@ -203,6 +207,10 @@ class ControllerNode(Node):
             # while it holds the GIL would hold up the loop (see sample_publisher).
             samples.start(publisher_priority(joint.loop.priority) if joint.loop.realtime
                           else None)
+            if joint.loop.realtime:
+                # This thread spins the node: the same holds for it (realtime.executor).
+                self.executor_realtime = realtime.executor(
+                    max(1, joint.loop.priority - realtime.EXECUTOR_BELOW))
         controller = JointController(joint.control, joint.collision)
         self._loop = ControlLoop(self._link, controller, encoder_m, encoder_l, joint.loop,
                                  self._samples.publish, t0, self._log,
@@ -214,6 +222,8 @@ class ControllerNode(Node):
     def on_deactivate(self, state):
         """Stop the loop: zero torque, drive disabled. Never FAILURE."""
         self._stop_loop()
+        if self.executor_realtime != 'not applied':
+            self.executor_realtime = realtime.time_shared()
         self.get_logger().info('deactivated: zero torque, drive disabled')
         return super().on_deactivate(state)
 
@@ -348,7 +358,7 @@ class ControllerNode(Node):
             values['setpoint_joins'] = loop.setpoint_joins
             cfg = loop.config
             values.update(mode=cfg.mode, rate_hz=cfg.rate_hz, realtime=loop.realtime_status,
-                          booting=loop.booting)
+                          executor_realtime=self.executor_realtime, booting=loop.booting)
             values.update(loop.stats.summary(cfg.period_s))
             reflex = loop.controller.collision
             values.update(collisions=reflex.count, collision_reflex=(

@@ -4,20 +4,19 @@ It publishes the simulated clock on /clock (one tick per SYNC, so the nodes that
 use_sim_time see simulated time however fast the host is) and the ground truth on
 /tsic/plant/ground_truth, which the controller never reads.
 
-With `realtime` (tsic-rig's timer mode), in a process of its own and without
-use_sim_time, it answers as hardware does (issue 11 item 6): nothing on its reply path
-waits for ROS. The thread that answers the
-bus runs SCHED_FIFO (`realtime`, `priority`, below the controller's loop) and hands each
-period's ground truth and clock to a publisher thread
-(:class:`~tsic_ros.nodes.publisher_thread.PublisherThread`, SCHED_FIFO below it).
-Otherwise it publishes in its bus thread, as in lockstep: nothing there has a deadline,
-and a hand-off could only drop the ground truth a bag must keep.
+With `realtime` (tsic-rig's timer mode), without use_sim_time, it answers as hardware
+does (issue 11 item 6): nothing on its reply path waits for ROS or for the GIL of a busy
+thread. The drive and its actuator run in a process of their own
+(:class:`~tsic_ros.runtime.drive_process.DriveProcess`, SCHED_FIFO at `priority`, below
+the controller's loop), which hands each period's ground truth and clock to this node
+through a pipe; a thread of the node publishes them. Otherwise the drive answers from a
+thread of the node and publishes there, as in lockstep: nothing there has a deadline, and
+a hand-off could only drop the ground truth a bag must keep.
 
 Faults are injected through the `inject.*` parameters (hal.virtual_drive.InjectConfig),
 live: `ros2 param set /plant inject.mode emcy` makes the drive send an EMCY and fault.
 """
 
-import gc
 import sys
 import threading
 
@@ -35,12 +34,10 @@ from tsic_ros.exceptions import ConfigError, TsicError
 from tsic_ros.hal.device import DeviceEndpoint
 from tsic_ros.hal.virtual_drive import InjectConfig, VirtualDrive
 from tsic_ros.nodes import messages, ros_params
-from tsic_ros.nodes.publisher_thread import PublisherThread
-from tsic_ros.nodes.sample_publisher import MAILBOX_CAPACITY, publisher_priority
 from tsic_ros.plant.actuator import Actuator
-from tsic_ros.runtime import realtime, sections
+from tsic_ros.runtime import sections
 from tsic_ros.runtime.control_loop import LoopConfig
-from tsic_ros.runtime.mailbox import Mailbox
+from tsic_ros.runtime.drive_process import DriveProcess, DriveSetup
 from tsic_ros.validation import build_dataclass, ranges_of
 
 # This node's parameter sections (built by runtime.sections); `can` and `plant` are fixed
@@ -49,16 +46,10 @@ SECTIONS = ('can', 'plant', 'scenario', 'drive')
 # The plant's own section, not one of the joint's (runtime.sections): changeable live.
 INJECT = 'inject'
 # The reply path's SCHED_FIFO priority: below the controller's loop (80 by default), which
-# is the bus master, above both nodes' publisher threads.
+# is the bus master, above its publisher thread.
 PRIORITY = 70
-# The executor (the main thread: parameter services, discovery) this far below it. In real
-# time every thread of the plant runs SCHED_FIFO: a time-shared one preempted while it
-# holds the GIL holds up the reply path until the scheduler comes back to it (priority
-# inversion through the GIL). Measured on this project's 2-core VM, rig as processes at
-# 1 kHz over udp_multicast, 15 s: with the executor time-shared the reply thread stalled
-# 4-18 ms 18 times and the controller latched `drive silent`; with it SCHED_FIFO, twice
-# 4-5 ms and no fault.
-EXECUTOR_BELOW = 40
+# The relay thread's wait for the drive process's records, s (how soon it sees a stop).
+RELAY_WAIT_S = 0.1
 
 
 class PlantNode(Node):
@@ -90,12 +81,12 @@ class PlantNode(Node):
         # (lockstep on the wall clock, as the vcan tests run) only starves the others;
         # tsic-rig turns it on in timer mode.
         self.declare_parameter('realtime', False, ros_params.descriptor(
-            'realtime', False, 'without use_sim_time: the thread answering the bus, the '
-            'publisher and the executor run SCHED_FIFO (where the OS allows it)',
+            'realtime', False, 'without use_sim_time: the drive answers the bus from a '
+            'process of its own at SCHED_FIFO `priority` (where the OS allows it)',
             read_only=True))
         priority_range = ranges_of(LoopConfig)['priority']
         self.declare_parameter('priority', PRIORITY, ros_params.descriptor(
-            'priority', PRIORITY, "SCHED_FIFO priority of the bus thread (below the "
+            'priority', PRIORITY, "SCHED_FIFO priority of the drive process (below the "
             "controller's loop.priority)", *priority_range, read_only=True))
         self._names = {
             name: ros_params.declare_dataclass(self, name, sections.SECTIONS[name]())
@@ -104,11 +95,28 @@ class PlantNode(Node):
         joint = self._build()
         inject = self._build_inject()
         rate = self.get_parameter('rate_hz').value
-        self._transport = joint.can.open()
-        endpoint = DeviceEndpoint(self._transport, joint.can.node_id)
-        self.actuator = Actuator(joint.plant, joint.scenario, 1.0 / rate)
-        self.drive = VirtualDrive(endpoint, self.actuator, joint.drive, self._on_period,
-                                  inject=inject)
+        self._read_rates()
+        # Real time: no use_sim_time (lockstep has no deadline, and a SCHED_FIFO process
+        # there would only change who waits for whom).
+        realtime = (serve_thread and self.get_parameter('realtime').value
+                    and not self.get_parameter('use_sim_time').value)
+        self._process = self._transport = self.actuator = self.drive = None
+        self.realtime_status = 'not applied'
+        """What the drive's process got of real time (`not applied` without one)."""
+        if realtime:
+            self._process = DriveProcess(DriveSetup(
+                joint, inject, rate, self.get_parameter('priority').value,
+                self._publish_every, self._clock_every))
+            self._inject = inject
+            bus = self._process.transport_name
+            self.realtime_status = self._process.realtime_status
+        else:
+            self._transport = joint.can.open()
+            endpoint = DeviceEndpoint(self._transport, joint.can.node_id)
+            self.actuator = Actuator(joint.plant, joint.scenario, 1.0 / rate)
+            self.drive = VirtualDrive(endpoint, self.actuator, joint.drive, self._on_period,
+                                      inject=inject)
+            bus = self._transport.name
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         self._pub_truth = self.create_publisher(JointState, topics.GROUND_TRUTH, qos)
         self._pub_clock = self.create_publisher(Clock, topics.CLOCK, qos)
@@ -119,32 +127,24 @@ class PlantNode(Node):
             lambda stamp, v: messages.labelled(stamp, labels, v), len(labels), 765432.0)
         self._clock_bytes = messages.MessageTemplate(lambda stamp, _v: Clock(clock=stamp), 0,
                                                      0.0)
-        self._read_rates()
         self.add_on_set_parameters_callback(self._validate)
         self.add_post_set_parameters_callback(self._apply)
         self._stop = threading.Event()
         self._thread = None
-        self.realtime_status = 'not applied'
-        self._truth = Mailbox(MAILBOX_CAPACITY)
-        self._publisher = PublisherThread(self, self._truth, self._publish_period,
-                                          'tsic-plant-publisher')
-        self.executor_priority = None
-        """SCHED_FIFO priority for the thread that spins this node, in real time (see
-        EXECUTOR_BELOW; `tsic-plant` applies it to its main thread), else None."""
         if serve_thread:
-            # Real time: no use_sim_time (lockstep has no deadline, and a SCHED_FIFO
-            # thread there would only change who waits for whom).
-            rt = (self.get_parameter('realtime').value
-                  and not self.get_parameter('use_sim_time').value)
-            priority = self.get_parameter('priority').value
-            if rt:
-                self._publisher.start(publisher_priority(priority))
-                self.executor_priority = max(1, priority - EXECUTOR_BELOW)
-            self._thread = threading.Thread(target=self._serve, args=(rt and priority,),
-                                            name='tsic-plant', daemon=True)
+            target, name = ((self._relay, 'tsic-plant-relay') if realtime
+                            else (self._serve, 'tsic-plant'))
+            self._thread = threading.Thread(target=target, name=name, daemon=True)
             self._thread.start()
-        self.get_logger().info(f'plant on CAN {self._transport.name} node {joint.can.node_id}, '
-                               f'{rate:g} Hz lockstep')
+        where = f', drive process {self.realtime_status}' if realtime else ''
+        self.get_logger().info(f'plant on CAN {bus} node {joint.can.node_id}, '
+                               f'{rate:g} Hz lockstep{where}')
+
+    @property
+    def drive_process(self):
+        """The :class:`~tsic_ros.runtime.drive_process.DriveProcess` the drive runs in
+        (`realtime`), else None (the drive is :attr:`drive`, in this process)."""
+        return self._process
 
     def _build(self, overrides=None):
         """:class:`~tsic_ros.runtime.sections.JointParameters` of this node's sections.
@@ -178,21 +178,42 @@ class PlantNode(Node):
         return SetParametersResult(successful=True)
 
     def _apply(self, parameters):
-        # The actuator reads its scenario at the start of each period: a swap is atomic.
         joint = self._build()
+        inject = self._build_inject()
+        self._read_rates()
+        if self._process is not None:
+            if inject != self._inject:
+                self.get_logger().warning(f'fault injection: {_describe(inject)}')
+            self._inject = inject
+            self._process.update(scenario=joint.scenario, drive=joint.drive, inject=inject,
+                                 publish_every=self._publish_every,
+                                 clock_every=self._clock_every)
+            return
+        # The actuator reads its scenario at the start of each period: a swap is atomic.
         self.actuator.scenario = joint.scenario
         self.drive.config = joint.drive
         # Read by the drive once per period, at the SYNC: a swap is atomic too.
-        inject = self._build_inject()
         if inject != self.drive.inject:
             self.get_logger().warning(f'fault injection: {_describe(inject)}')
         self.drive.inject = inject
-        self._read_rates()
 
-    def _serve(self, priority):
-        if priority:
-            self.realtime_status = realtime.apply(priority)
-            self.get_logger().info(f'real time: bus thread {self.realtime_status}')
+    def _relay(self):
+        """Publish what the drive process hands over, until it ends or the node closes."""
+        process = self._process
+        try:
+            while not self._stop.is_set():
+                periods = process.read(RELAY_WAIT_S)
+                if periods is None:
+                    if not self._stop.is_set():
+                        self.get_logger().error('plant stopped: the drive process ended')
+                    return
+                for period in periods:
+                    self._publish_period((period.t_s, period.clock, period.truth))
+        except Exception as exc:  # noqa: BLE001 - rclpy raises its RCLError
+            if self.context.ok() and not self._stop.is_set():
+                self.get_logger().error(f'plant: publishing failed: {exc!r}')
+
+    def _serve(self):
         try:
             while not self._stop.is_set():
                 self.drive.serve_one(0.1)
@@ -217,8 +238,8 @@ class PlantNode(Node):
                 raise
 
     def _on_period(self, act):
-        """After each period's replies: its ground truth and clock, published or handed
-        to the publisher thread (in real time)."""
+        """After each period's replies (in the node's thread): its ground truth and
+        clock, published."""
         periods = self.drive.periods
         clock = bool(self._clock_every) and periods % self._clock_every == 0
         truth = None
@@ -227,11 +248,7 @@ class PlantNode(Node):
                      act.tau_contact_nm, act.tau_s_nm)
         if not clock and truth is None:
             return
-        item = (act.t_s, clock, truth)
-        if self._publisher.running:
-            self._truth.put(item)  # full: dropped and counted, never waited for
-        else:
-            self._publish_period(item)
+        self._publish_period((act.t_s, clock, truth))
 
     def _publish_period(self, item):
         t_s, clock, truth = item
@@ -244,13 +261,16 @@ class PlantNode(Node):
     def close(self):
         """Stop answering SYNC and close the bus (idempotent): the drive goes silent."""
         self._stop.set()
+        if self._process is not None:
+            self._process.close()
+            dropped = self._process.counters.get('dropped', 0)
+            if dropped:
+                self.get_logger().warn(f'ground truth: {dropped} periods dropped by a full '
+                                       'pipe (the relay thread fell behind)')
         if self._thread is not None:
             self._thread.join(2.0)
-        self._publisher.stop(2.0)
-        if self._truth.dropped:
-            self.get_logger().warn(f'ground truth: {self._truth.dropped} periods dropped '
-                                   'by a full mailbox (the publisher thread fell behind)')
-        self._transport.close()
+        if self._transport is not None:
+            self._transport.close()
 
     def destroy_node(self):
         self.close()
@@ -275,13 +295,6 @@ def _spin(args):
     try:
         with ros_params.starting_node():
             node = PlantNode()
-        if node.executor_priority is not None:
-            status = realtime.fifo(node.executor_priority)
-            node.get_logger().info(f'real time: executor {status}')
-            # What start-up made lives for good: out of the collector's sight, so that a
-            # full collection (36-76 ms measured in each node) holds the GIL no longer.
-            gc.collect()
-            gc.freeze()
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

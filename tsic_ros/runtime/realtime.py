@@ -6,7 +6,20 @@ the same on a laptop, a shared VM and a PREEMPT_RT rig.
 
 import ctypes
 import ctypes.util
+import gc
 import os
+
+__all__ = ['EXECUTOR_BELOW', 'apply', 'executor', 'fifo', 'time_shared']
+
+# A node's executor (the thread that spins it: parameter services, timers, discovery) runs
+# this far below the node's real-time thread. In real time every thread of the process
+# runs SCHED_FIFO: a time-shared one preempted while it holds the GIL holds up the
+# real-time thread until the scheduler comes back to it (priority inversion through the
+# GIL). Measured on this project's 2-core VM, rig as processes at 1 kHz over
+# udp_multicast, 15 s: with the plant's executor time-shared its reply thread stalled
+# 4-18 ms 18 times and the controller latched `drive silent`; with it SCHED_FIFO, twice
+# 4-5 ms and no fault.
+EXECUTOR_BELOW = 40
 
 _MCL_CURRENT = 1
 _MCL_FUTURE = 2
@@ -19,6 +32,31 @@ def fifo(priority):
         return f'SCHED_FIFO {priority}'
     except (OSError, AttributeError) as exc:
         return f'SCHED_FIFO refused ({exc.__class__.__name__})'
+
+
+def time_shared():
+    """Back to SCHED_OTHER for the calling thread; returns what it got, one line."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        return 'time-shared'
+    except (OSError, AttributeError) as exc:
+        return f'SCHED_OTHER refused ({exc.__class__.__name__})'
+
+
+def executor(priority):
+    """Ready the calling thread, a node's executor, for a real-time thread beside it:
+    SCHED_FIFO at `priority` (see :data:`EXECUTOR_BELOW`), and the heap as it is now out of
+    the collector's sight (`gc.collect`, then `gc.freeze`). A full collection scans every
+    object alive with the GIL held, whichever thread triggers it: 16-44 ms measured in
+    each node of the rig, long enough to latch `drive silent`; after the freeze only what
+    was made since is scanned.
+
+    :returns: what it got, one line
+    """
+    status = fifo(priority)
+    gc.collect()
+    gc.freeze()
+    return f'{status}, heap frozen'
 
 
 def apply(priority, cpu=-1):

@@ -82,7 +82,9 @@ class Scale:
     demo_runs: int           # demo: whole tsic-demo runs (0: not measured)
     loop_busy_s: float       # loop_busy: per rate
     loop_busy_record: bool   # loop_busy: with a recorder process counting the samples
-    rig_echo_s: float = 15.0  # rig: the bare echo's seconds at 1 kHz
+    # rig: the bare echo's seconds at 1 kHz, as long as the rig's: it misses a few replies
+    # a minute (1-2 in 15 s), and a ratio to a count that small is mostly noise.
+    rig_echo_s: float = 60.0
     rig_s: float = 60.0       # rig: tsic-rig's seconds in timer mode at 1 kHz
 
 
@@ -92,7 +94,7 @@ SCALES = {
                   2.0, 10, 1.0, 3.0, 3, 10.0, True),
     'quick': Scale('quick', 11, 200_000, 2.0, 3, 1, 5, 0.5, 5_000, 10_000, 5.0, 1.0, 0.5,
                    300, (4000, 10000, 20000, 40000, 0), 2.0, 1.0, 60.0,
-                   1.0, 5, 1.0, 2.0, 1, 3.0, True, rig_echo_s=5.0, rig_s=20.0),
+                   1.0, 5, 1.0, 2.0, 1, 3.0, True, rig_echo_s=20.0, rig_s=20.0),
     'test': Scale('test', 3, 20_000, 0.2, 1, 1, 2, 0.05, 400, 500, 0.2, 0.1, 0.05,
                   20, (2000, 0), 0.3, 0.3, 1.0,
                   0.3, 3, 0.5, 0.3, 0, 0.3, False, rig_echo_s=1.0, rig_s=5.0),

@@ -231,7 +231,7 @@ def run_rig(rate_hz, duration_s, env=None):
                   fault, float(values.get('lateness_p99_us', 'nan')), proc.returncode)
 
 
-def measure(rate_hz=1000.0, echo_s=15.0, rig_s=60.0, env=None):
+def measure(rate_hz=1000.0, echo_s=60.0, rig_s=60.0, env=None):
     """The echo, then the rig, at `rate_hz`: a :class:`RigTimer`."""
     return RigTimer(run_echo(rate_hz, echo_s), run_rig(rate_hz, rig_s, env))
 
