@@ -217,6 +217,8 @@ def test_timer_mode_hands_samples_to_the_publisher_thread():
         wait_for(lambda: len(rig.states) > 100, 120, 'controller states')
         wait_for(lambda: any(v.get('publisher') == 'thread' for v in got), 120,
                  'diagnostics of the running thread')
+        # Not real time: the thread that spins the node is left as it is.
+        assert [v for v in got if 'publisher' in v][-1]['executor_realtime'] == 'not applied'
         rig.controller.trigger_deactivate()
         samples = rig.controller.sample_publisher
         assert not samples.threaded

@@ -208,7 +208,8 @@ class ControllerNode(Node):
             samples.start(publisher_priority(joint.loop.priority) if joint.loop.realtime
                           else None)
             if joint.loop.realtime:
-                # This thread spins the node: the same holds for it (realtime.executor).
+                # The thread that activates the node spins it (tsic-controller: autostart
+                # or the lifecycle service): the same holds for it (realtime.executor).
                 self.executor_realtime = realtime.executor(
                     max(1, joint.loop.priority - realtime.EXECUTOR_BELOW))
         controller = JointController(joint.control, joint.collision)

@@ -201,9 +201,9 @@ class PlantNode(Node):
         """Publish what the drive process hands over, until it ends or the node closes."""
         process = self._process
         try:
-            while not self._stop.is_set():
+            while True:  # until the end of what the process wrote, also once stopping
                 periods = process.read(RELAY_WAIT_S)
-                if periods is None:
+                if periods is None:  # the end: the node stopped it, or it died
                     if not self._stop.is_set():
                         self.get_logger().error('plant stopped: the drive process ended')
                     return
@@ -262,13 +262,17 @@ class PlantNode(Node):
         """Stop answering SYNC and close the bus (idempotent): the drive goes silent."""
         self._stop.set()
         if self._process is not None:
+            # Stopped first: the relay publishes what it wrote until then, reads the end
+            # and returns; its pipe is given back after that.
+            self._process.stop()
+        if self._thread is not None:
+            self._thread.join(2.0)
+        if self._process is not None:
             self._process.close()
             dropped = self._process.counters.get('dropped', 0)
             if dropped:
                 self.get_logger().warn(f'ground truth: {dropped} periods dropped by a full '
                                        'pipe (the relay thread fell behind)')
-        if self._thread is not None:
-            self._thread.join(2.0)
         if self._transport is not None:
             self._transport.close()
 

@@ -28,6 +28,7 @@ import dataclasses
 import fcntl
 import gc
 import os
+import select
 import signal
 import socket
 import struct
@@ -98,19 +99,23 @@ class DriveProcess:
         """The child's counters once stopped: periods, records dropped by a full pipe."""
         ours, theirs = socket.socketpair()
         truth_r, truth_w = os.pipe()
-        fcntl.fcntl(truth_w, fcntl.F_SETPIPE_SZ, PIPE_BYTES)
         try:
+            fcntl.fcntl(truth_w, fcntl.F_SETPIPE_SZ, PIPE_BYTES)
             self._proc = subprocess.Popen(
                 [sys.executable, '-m', __name__, str(theirs.fileno()), str(truth_w)],
                 pass_fds=(theirs.fileno(), truth_w), stdin=subprocess.DEVNULL,
                 preexec_fn=die_with_parent(), start_new_session=True)
+        except OSError as exc:
+            ours.close()
+            os.close(truth_r)
+            raise TsicError(f'the drive process could not be started: {exc}') from None
         finally:
             theirs.close()
             os.close(truth_w)
         self._control = Connection(ours.detach())
         self._truth_fd = truth_r
         self._pending = b''
-        self._closed = False
+        self._stopped = self._closed = False
         try:
             self._control.send(setup)
             if not self._control.poll(START_TIMEOUT_S):
@@ -153,8 +158,6 @@ class DriveProcess:
         :returns: a list of :class:`Period` (empty when none came), or None once the
             child has ended and everything it wrote was read
         """
-        import select
-
         ready, _, _ = select.select([self._truth_fd], [], [], timeout_s)
         if not ready:
             return []
@@ -171,11 +174,14 @@ class DriveProcess:
                                   tuple(truth) if flags & FLAG_TRUTH else None))
         return periods
 
-    def close(self):
-        """Stop the child (the drive goes silent) and collect its counters (idempotent)."""
-        if self._closed:
+    def stop(self):
+        """Stop the child (the drive goes silent) and collect its counters (idempotent).
+
+        What it wrote before it stopped can still be :meth:`read` (then None: the end).
+        """
+        if self._stopped:
             return
-        self._closed = True
+        self._stopped = True
         try:
             self._control.send('stop')
             if self._control.poll(STOP_TIMEOUT_S):
@@ -189,6 +195,14 @@ class DriveProcess:
         except subprocess.TimeoutExpired:
             self._proc.kill()
             self._proc.wait()
+
+    def close(self):
+        """:meth:`stop`, then give back the pipe and the socket (idempotent): call it once
+        nothing reads any more."""
+        if self._closed:
+            return
+        self.stop()
+        self._closed = True
         self._control.close()
         os.close(self._truth_fd)
 

@@ -28,9 +28,10 @@ same). `--free-run` runs it in lockstep (`free_run`) with `use_sim_time` on all 
 plant publishes `/clock`), as fast as the host allows. In timer mode the controller
 latches `drive silent` when `loop.max_missed_cycles` (10) replies in a row miss its reply
 timeout (0.6 period). Between Python processes over udp_multicast on this project's
-2-core VM, 60 s at 1 kHz ran without a fault in three runs of three on a quiet host, with
-~0.12 % of the replies missed (a bare python-can echo: 0.03-0.13 %), and faulted in two of
-three on a busier one (README, `rig_timer`); `--free-run` runs reliably there.
+2-core VM, with the plant's drive in a process of its own, a 60 s run at 1 kHz that ends
+without a fault misses 0.01-0.07 % of the replies, at or below a bare python-can echo's
+in the same run; but about half the 60 s runs latched `drive silent` after a 10 ms stall
+of the host (README, `rig_timer`); `--free-run` runs reliably there.
 
 Ctrl-C (SIGINT), SIGTERM or SIGHUP stop all three: the controller first (zero torque,
 drive disabled), then the recorder (it writes what it still holds and closes the bag:
