@@ -46,7 +46,7 @@ SECTIONS = ('can', 'plant', 'scenario', 'drive')
 # The plant's own section, not one of the joint's (runtime.sections): changeable live.
 INJECT = 'inject'
 # The reply path's SCHED_FIFO priority: below the controller's loop (80 by default), which
-# is the bus master, above its publisher thread.
+# is the bus master, above the controller's publisher thread.
 PRIORITY = 70
 # The relay thread's wait for the drive process's records, s (how soon it sees a stop).
 RELAY_WAIT_S = 0.1
@@ -98,12 +98,12 @@ class PlantNode(Node):
         self._read_rates()
         # Real time: no use_sim_time (lockstep has no deadline, and a SCHED_FIFO process
         # there would only change who waits for whom).
-        realtime = (serve_thread and self.get_parameter('realtime').value
-                    and not self.get_parameter('use_sim_time').value)
+        own_process = (serve_thread and self.get_parameter('realtime').value
+                       and not self.get_parameter('use_sim_time').value)
         self._process = self._transport = self.actuator = self.drive = None
         self.realtime_status = 'not applied'
         """What the drive's process got of real time (`not applied` without one)."""
-        if realtime:
+        if own_process:
             self._process = DriveProcess(DriveSetup(
                 joint, inject, rate, self.get_parameter('priority').value,
                 self._publish_every, self._clock_every))
@@ -132,11 +132,11 @@ class PlantNode(Node):
         self._stop = threading.Event()
         self._thread = None
         if serve_thread:
-            target, name = ((self._relay, 'tsic-plant-relay') if realtime
+            target, name = ((self._relay, 'tsic-plant-relay') if own_process
                             else (self._serve, 'tsic-plant'))
             self._thread = threading.Thread(target=target, name=name, daemon=True)
             self._thread.start()
-        where = f', drive process {self.realtime_status}' if realtime else ''
+        where = f', drive process {self.realtime_status}' if own_process else ''
         self.get_logger().info(f'plant on CAN {bus} node {joint.can.node_id}, '
                                f'{rate:g} Hz lockstep{where}')
 
