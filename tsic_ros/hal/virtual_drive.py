@@ -18,6 +18,7 @@ import time
 from tsic_ros.exceptions import ConfigError
 from tsic_ros.hal import codec
 from tsic_ros.hal.codec import Kind
+from tsic_ros.hal.device import DeviceEndpoint
 from tsic_ros.hal.faults import DriveState, FaultCode
 from tsic_ros.hal.transport import Counters
 from tsic_ros.plant.actuator import Actuator
@@ -157,6 +158,18 @@ class VirtualDrive:
         self._garbage_own = tuple((codec.frame_id(kind, node), codec.DLC[kind]) for kind in (
             Kind.FEEDBACK, Kind.TORQUE_SENSOR, Kind.DRIVE_STATUS, Kind.EMCY))
         self._garbage_never = frozenset((codec.SYNC_ID, codec.torque_cmd_id(node)))
+
+    @classmethod
+    def for_joint(cls, transport, joint, ts_s, on_period=None, inject=None):
+        """The drive of `joint` on `transport`, with an actuator of its own.
+
+        :param joint: :class:`~tsic_ros.runtime.sections.JointParameters` (its `plant`,
+            `scenario`, `drive` and `can.node_id` are used)
+        :param ts_s: one period per SYNC, s
+        """
+        actuator = Actuator(joint.plant, joint.scenario, ts_s)
+        return cls(DeviceEndpoint(transport, joint.can.node_id), actuator, joint.drive,
+                   on_period, inject=inject)
 
     @property
     def slip_offset_counts(self):

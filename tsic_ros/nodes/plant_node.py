@@ -31,10 +31,8 @@ from sensor_msgs.msg import JointState
 from tsic_ros import topics
 from tsic_ros.console import run_cli
 from tsic_ros.exceptions import ConfigError, TsicError
-from tsic_ros.hal.device import DeviceEndpoint
 from tsic_ros.hal.virtual_drive import InjectConfig, VirtualDrive
 from tsic_ros.nodes import messages, ros_params
-from tsic_ros.plant.actuator import Actuator
 from tsic_ros.runtime import sections
 from tsic_ros.runtime.control_loop import LoopConfig
 from tsic_ros.runtime.drive_process import DriveProcess, DriveSetup
@@ -112,10 +110,9 @@ class PlantNode(Node):
             self.realtime_status = self._process.realtime_status
         else:
             self._transport = joint.can.open()
-            endpoint = DeviceEndpoint(self._transport, joint.can.node_id)
-            self.actuator = Actuator(joint.plant, joint.scenario, 1.0 / rate)
-            self.drive = VirtualDrive(endpoint, self.actuator, joint.drive, self._on_period,
-                                      inject=inject)
+            self.drive = VirtualDrive.for_joint(self._transport, joint, 1.0 / rate,
+                                                self._on_period, inject)
+            self.actuator = self.drive.actuator
             bus = self._transport.name
         qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
         self._pub_truth = self.create_publisher(JointState, topics.GROUND_TRUTH, qos)

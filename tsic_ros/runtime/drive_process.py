@@ -38,9 +38,7 @@ from multiprocessing.connection import Connection
 
 from tsic_ros.console import die_with_parent
 from tsic_ros.exceptions import TransportError, TsicError
-from tsic_ros.hal.device import DeviceEndpoint
 from tsic_ros.hal.virtual_drive import InjectConfig, VirtualDrive
-from tsic_ros.plant.actuator import Actuator
 from tsic_ros.runtime import realtime
 from tsic_ros.runtime.sections import JointParameters
 
@@ -269,9 +267,8 @@ def _serve(control, truth_fd):
     writer = _Writer(truth_fd, setup.publish_every, setup.clock_every)
     drive = None
     try:
-        actuator = Actuator(joint.plant, joint.scenario, 1.0 / setup.rate_hz)
-        drive = VirtualDrive(DeviceEndpoint(transport, joint.can.node_id), actuator,
-                             joint.drive, writer, inject=setup.inject)
+        drive = VirtualDrive.for_joint(transport, joint, 1.0 / setup.rate_hz, writer,
+                                       setup.inject)
         writer.drive = drive
         status = realtime.apply(setup.priority) if setup.priority else 'not applied'
         gc.collect()

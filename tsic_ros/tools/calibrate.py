@@ -16,9 +16,7 @@ import numpy as np
 
 from tsic_ros.config import apply_overrides, load_file, package_share_dir
 from tsic_ros.console import ArgumentParser, run_cli
-from tsic_ros.hal.device import DeviceEndpoint
 from tsic_ros.hal.virtual_drive import VirtualDrive
-from tsic_ros.plant.actuator import Actuator
 from tsic_ros.runtime.sections import SECTIONS, joint_parameters
 from tsic_ros.tools.calibration import STEPS, CalibrationPlan, calibrate, truth_of
 from tsic_ros.validation import build_dataclass
@@ -232,9 +230,8 @@ class _VirtualRig:
 
     def __init__(self, joint):
         self.transport = joint.can.open()
-        self.actuator = Actuator(joint.plant, joint.scenario, joint.loop.period_s)
-        self.drive = VirtualDrive(DeviceEndpoint(self.transport, joint.can.node_id),
-                                  self.actuator, joint.drive)
+        self.drive = VirtualDrive.for_joint(self.transport, joint, joint.loop.period_s)
+        self.actuator = self.drive.actuator
 
     def serve_sent(self):
         self.drive.serve_one(self.RECV_TIMEOUT_S)
