@@ -151,6 +151,10 @@ def test_a_collision_fault_is_published_and_reset_over_the_service():
                  'a state flagged as faulted')
         flagged = [v for _, v in rig.states if v['fault'] == 1.0]
         assert all(v['tau_m_nm'] == 0.0 for v in flagged)
+        # Reset once the joint, unpowered, has come to rest: reset in its rebound off the
+        # wall, it holds where it was and the rebound trips the reflex again (seen 2 in 12).
+        target = rig.cycles() + 1000
+        wait_for(lambda: rig.cycles() >= target, 60, '1000 faulted cycles')
         answer = _reset_fault(rig)
         assert answer.success and 'collision' in answer.message
         rig.run_cycles(200)
