@@ -140,3 +140,18 @@ def test_it_dies_with_its_owner(joint, tmp_path):
             return stat.read().split(') ', 1)[1].startswith('Z')
 
     wait_for(gone, 10, 'the drive process to end with its owner')
+
+
+def test_due_period_is_the_one_rule_of_thread_and_process():
+    from types import SimpleNamespace
+
+    from tsic_ros.runtime.drive_process import due_period
+
+    act = SimpleNamespace(t_s=0.5, theta_m_rad=1.0, theta_l_rad=2.0, omega_l_rad_s=3.0,
+                          tau_ext_nm=4.0, tau_contact_nm=5.0, tau_s_nm=6.0)
+    assert due_period(act, 3, 2, 10) is None  # neither due
+    only_clock = due_period(act, 10, 3, 10)
+    assert (only_clock.t_s, only_clock.clock, only_clock.truth) == (0.5, True, None)
+    both = due_period(act, 6, 2, 3)
+    assert both.clock and both.truth == (1.0, 2.0, 3.0, 4.0, 5.0, 6.0)
+    assert due_period(act, 10, 1, 0).clock is False  # clock_every 0: never

@@ -35,7 +35,7 @@ from tsic_ros.hal.virtual_drive import InjectConfig, VirtualDrive
 from tsic_ros.nodes import messages, ros_params
 from tsic_ros.runtime import sections
 from tsic_ros.runtime.control_loop import LoopConfig
-from tsic_ros.runtime.drive_process import DriveProcess, DriveSetup
+from tsic_ros.runtime.drive_process import DriveProcess, DriveSetup, due_period
 from tsic_ros.validation import build_dataclass, ranges_of
 
 # This node's parameter sections (built by runtime.sections); `can` and `plant` are fixed
@@ -205,7 +205,7 @@ class PlantNode(Node):
                         self.get_logger().error('plant stopped: the drive process ended')
                     return
                 for period in periods:
-                    self._publish_period((period.t_s, period.clock, period.truth))
+                    self._publish_period(period)
         except Exception as exc:  # noqa: BLE001 - rclpy raises its RCLError
             if self.context.ok() and not self._stop.is_set():
                 self.get_logger().error(f'plant: publishing failed: {exc!r}')
@@ -237,20 +237,16 @@ class PlantNode(Node):
     def _on_period(self, act):
         """After each period's replies (in the node's thread): its ground truth and
         clock, published."""
-        periods = self.drive.periods
-        clock = bool(self._clock_every) and periods % self._clock_every == 0
-        truth = None
-        if periods % self._publish_every == 0:
-            truth = (act.theta_m_rad, act.theta_l_rad, act.omega_l_rad_s, act.tau_ext_nm,
-                     act.tau_contact_nm, act.tau_s_nm)
-        if not clock and truth is None:
-            return
-        self._publish_period((act.t_s, clock, truth))
+        period = due_period(act, self.drive.periods, self._publish_every, self._clock_every)
+        if period is not None:
+            self._publish_period(period)
 
-    def _publish_period(self, item):
-        t_s, clock, truth = item
-        sec, nanosec = messages.stamp_parts(t_s)
-        if clock:
+    def _publish_period(self, period):
+        """Publish a :class:`~tsic_ros.runtime.drive_process.Period`: the clock, the
+        ground truth, as due."""
+        truth = period.truth
+        sec, nanosec = messages.stamp_parts(period.t_s)
+        if period.clock:
             self._pub_clock.publish(self._clock_bytes.render(sec, nanosec, ()))
         if truth is not None:
             self._pub_truth.publish(self._truth_bytes.render(sec, nanosec, truth))

@@ -1,6 +1,6 @@
 """A daemon thread that publishes what a real-time thread put into a Mailbox.
 
-The real-time thread (the controller's loop, the plant's reply path) never runs rclpy:
+The real-time thread (the controller's loop) never runs rclpy:
 rclpy's `publish` holds the GIL for the whole call (SPEC §9). It puts each item into a
 :class:`~tsic_ros.runtime.mailbox.Mailbox` and this thread hands it to `handle`, as
 `realtime_tools::RealtimePublisher` does in ros2_control.

@@ -26,7 +26,6 @@ a Ctrl-C at the terminal reaches it only through the node, which stops it.
 
 import dataclasses
 import fcntl
-import gc
 import os
 import select
 import signal
@@ -42,11 +41,13 @@ from tsic_ros.hal.virtual_drive import InjectConfig, VirtualDrive
 from tsic_ros.runtime import realtime
 from tsic_ros.runtime.sections import JointParameters
 
-__all__ = ['FLAG_CLOCK', 'FLAG_TRUTH', 'RECORD', 'DriveProcess', 'DriveSetup', 'Period']
+__all__ = ['FLAG_CLOCK', 'FLAG_TRUTH', 'RECORD', 'DriveProcess', 'DriveSetup', 'Period',
+           'due_period']
 
 # t_s, flags, then the ground truth (topics.GROUND_TRUTH_LABELS order; zeros without it).
 RECORD = struct.Struct('<dB6d')
 FLAG_CLOCK, FLAG_TRUTH = 1, 2
+_NO_TRUTH = (0.0,) * 6         # the record's truth fields when only the clock is due
 PIPE_BYTES = 1 << 20           # the default /proc/sys/fs/pipe-max-size
 READ_RECORDS = 256             # records per read of the node's side
 START_TIMEOUT_S = 60.0         # the child's imports and bus, wall s (slow host)
@@ -79,6 +80,23 @@ class Period:
     t_s: float
     clock: bool
     truth: tuple = None
+
+
+def due_period(act, periods, publish_every, clock_every):
+    """What the plant publishes after its period number `periods` (counted from 1): the
+    ground truth every `publish_every` periods, the clock every `clock_every` (0: never).
+
+    :param act: the :class:`~tsic_ros.plant.actuator.Actuator` after that period
+    :returns: a :class:`Period`, or None when nothing is due
+    """
+    clock = bool(clock_every) and periods % clock_every == 0
+    truth = None
+    if periods % publish_every == 0:
+        truth = (act.theta_m_rad, act.theta_l_rad, act.omega_l_rad_s, act.tau_ext_nm,
+                 act.tau_contact_nm, act.tau_s_nm)
+    if not clock and truth is None:
+        return None
+    return Period(act.t_s, clock, truth)
 
 
 class DriveProcess:
@@ -224,19 +242,14 @@ class _Writer:
         self.dropped = 0
 
     def __call__(self, act):
-        periods = self.drive.periods
-        flags = FLAG_CLOCK if self.clock_every and periods % self.clock_every == 0 else 0
-        if periods % self.publish_every == 0:
-            flags |= FLAG_TRUTH
-            record = RECORD.pack(act.t_s, flags, act.theta_m_rad, act.theta_l_rad,
-                                 act.omega_l_rad_s, act.tau_ext_nm, act.tau_contact_nm,
-                                 act.tau_s_nm)
-        elif flags:
-            record = RECORD.pack(act.t_s, flags, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-        else:
+        period = due_period(act, self.drive.periods, self.publish_every, self.clock_every)
+        if period is None:
             return
+        flags = FLAG_CLOCK if period.clock else 0
+        if period.truth is not None:
+            flags |= FLAG_TRUTH
         try:
-            os.write(self.fd, record)
+            os.write(self.fd, RECORD.pack(period.t_s, flags, *(period.truth or _NO_TRUTH)))
         except BlockingIOError:
             self.dropped += 1
 
@@ -271,8 +284,7 @@ def _serve(control, truth_fd):
                                        setup.inject)
         writer.drive = drive
         status = realtime.apply(setup.priority) if setup.priority else 'not applied'
-        gc.collect()
-        gc.freeze()  # what start-up made, out of the collector's sight (realtime.executor)
+        realtime.freeze_heap()
         control.send(('ready', (transport.name, status)))
         serve, poll = drive.serve_one, control.poll
         while True:

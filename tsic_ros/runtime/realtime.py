@@ -9,16 +9,17 @@ import ctypes.util
 import gc
 import os
 
-__all__ = ['EXECUTOR_BELOW', 'apply', 'executor', 'fifo', 'time_shared']
+__all__ = ['EXECUTOR_BELOW', 'apply', 'executor', 'fifo', 'freeze_heap', 'time_shared']
 
-# A node's executor (the thread that spins it: parameter services, timers, discovery) runs
-# this far below the node's real-time thread. In real time every thread of the process
-# runs SCHED_FIFO: a time-shared one preempted while it holds the GIL holds up the
+# The controller's executor (the thread that spins it: parameter services, timers,
+# /diagnostics) runs this far below its real-time loop. In real time every thread of the
+# process runs SCHED_FIFO: a time-shared one preempted while it holds the GIL holds up the
 # real-time thread until the scheduler comes back to it (priority inversion through the
 # GIL). Measured on this project's 2-core VM, rig as processes at 1 kHz over
-# udp_multicast, 15 s: with the plant's executor time-shared its reply thread stalled
-# 4-18 ms 18 times and the controller latched `drive silent`; with it SCHED_FIFO, twice
-# 4-5 ms and no fault.
+# udp_multicast, 15 s, when the plant's drive still answered from a thread of the plant
+# node: with that node's executor time-shared the reply thread stalled 4-18 ms 18 times
+# and the controller latched `drive silent`; with it SCHED_FIFO, twice 4-5 ms and no
+# fault. (The drive now has a process of its own: runtime.drive_process.)
 EXECUTOR_BELOW = 40
 
 _MCL_CURRENT = 1
@@ -43,19 +44,23 @@ def time_shared():
         return f'SCHED_OTHER refused ({exc.__class__.__name__})'
 
 
+def freeze_heap():
+    """Put the heap as it is now out of the collector's sight (`gc.collect`, then
+    `gc.freeze`). A full collection scans every object alive with the GIL held, whichever
+    thread triggers it: 16-44 ms measured in each node of the rig, long enough to latch
+    `drive silent`; after the freeze only what was made since is scanned."""
+    gc.collect()
+    gc.freeze()
+
+
 def executor(priority):
     """Ready the calling thread, a node's executor, for a real-time thread beside it:
-    SCHED_FIFO at `priority` (see :data:`EXECUTOR_BELOW`), and the heap as it is now out of
-    the collector's sight (`gc.collect`, then `gc.freeze`). A full collection scans every
-    object alive with the GIL held, whichever thread triggers it: 16-44 ms measured in
-    each node of the rig, long enough to latch `drive silent`; after the freeze only what
-    was made since is scanned.
+    SCHED_FIFO at `priority` (see :data:`EXECUTOR_BELOW`), and :func:`freeze_heap`.
 
     :returns: what it got, one line
     """
     status = fifo(priority)
-    gc.collect()
-    gc.freeze()
+    freeze_heap()
     return f'{status}, heap frozen'
 
 
