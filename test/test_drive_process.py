@@ -78,7 +78,7 @@ def test_it_answers_every_sync_and_hands_over_each_period(rig):
     assert [i + 1 for i, p in enumerate(periods) if p.clock] == [10, 20, 30]
     process.close()
     process.close()  # idempotent
-    assert process.counters == {'periods': 30, 'dropped': 0}
+    assert process.counters == {'periods': 30, 'late_syncs': 0, 'dropped': 0}
     assert not process.alive
     link.send_sync()
     assert not link.collect(0.05).feedback_ok  # closed: the drive is silent

@@ -168,6 +168,48 @@ def test_wall_clock_watchdog_is_off_by_default(bench_factory):
     assert bench.drive.state == DriveState.ENABLED
 
 
+# --- a drive that fell behind (serve_latest) ------------------------------------------------
+
+def send_sync(bench):
+    """SYNC with the next counter, not served yet."""
+    bench.counter = (bench.counter + 1) & 0xFF
+    bench.peer.send(codec.SYNC_ID, e2e.protect(codec.SYNC_ID, codec.encode_sync(bench.counter)))
+
+
+def send_command(bench, torque):
+    fid = codec.torque_cmd_id(NODE)
+    bench.peer.send(fid, e2e.protect(fid, codec.encode_torque_cmd(bench.counter, torque, True,
+                                                                  False)))
+
+
+def test_serve_latest_answers_a_sync_with_nothing_behind_it(bench_factory):
+    bench = bench_factory()
+    send_sync(bench)
+    assert type(bench.drive.serve_latest(0.01)) is codec.Sync
+    assert [f.counter for f in decoded(bench.frames(), Kind.FEEDBACK)] == [bench.counter]
+    assert bench.drive.periods == 1 and bench.drive.late_syncs == 0
+
+
+def test_serve_latest_runs_the_periods_it_fell_behind_and_answers_only_the_last(
+        bench_factory):
+    bench = bench_factory()
+    bench.cycle(torque=0.3)
+    start = bench.drive.periods
+    # Behind by three SYNCs and the command the controller sent in its stead.
+    send_sync(bench)
+    send_command(bench, 0.3)
+    send_sync(bench)
+    send_sync(bench)
+    while bench.drive.serve_latest(0) is not None:
+        pass
+    frames = bench.frames()
+    assert [f.counter for f in decoded(frames, Kind.FEEDBACK)] == [bench.counter]
+    assert [f.counter for f in decoded(frames, Kind.TORQUE_SENSOR)] == [bench.counter]
+    # Every period ran (the plant's time is the bus's), two of them unanswered.
+    assert bench.drive.periods - start == 3 and bench.drive.late_syncs == 2
+    assert bench.drive.state == DriveState.ENABLED
+
+
 # --- heartbeat ------------------------------------------------------------------------------
 
 def test_heartbeat_every_n_periods_and_on_state_changes(bench_factory):

@@ -120,7 +120,8 @@ class VirtualDrive:
 
     Each SYNC advances the plant by exactly one period with the torque in force (the last
     enabled command, clamped to the drive's limit), then answers with both encoders and the
-    torque sensor, carrying the SYNC's counter.
+    torque sensor, carrying the SYNC's counter (:meth:`serve_latest`: only a SYNC nothing
+    came after).
 
     :param endpoint: the device end of the bus for this node id
     :param actuator: :class:`~tsic_ros.plant.actuator.Actuator`
@@ -140,6 +141,8 @@ class VirtualDrive:
         self.state = DriveState.DISABLED
         self.fault_code = FaultCode.NONE
         self.periods = 0
+        self.late_syncs = 0
+        """SYNCs run unanswered by :meth:`serve_latest`: another frame was behind them."""
         self._torque_nm = 0.0
         self._since_command = 0
         self._command_wall_s = time.monotonic()
@@ -195,6 +198,35 @@ class VirtualDrive:
             self._on_command(event)
         return event
 
+    def serve_latest(self, timeout_s):
+        """As :meth:`serve_one`, for a drive that may fall behind the bus: a SYNC with a
+        controller's frame already behind it is past (the controller has stopped waiting
+        for its reply, which would only come stale), so its period is run and counted in
+        :attr:`late_syncs`, unanswered, and the drive answers the SYNC it catches up to.
+
+        A real drive answers each SYNC as it arrives; one simulated by a process the host
+        stalled would otherwise answer every SYNC it missed, each one late, and stay
+        behind for as many periods (the drive process, real time).
+
+        :returns: the last event handled, or None when nothing came.
+        """
+        endpoint = self.endpoint
+        event = endpoint.recv(timeout_s)
+        if event is None:
+            if timeout_s and self.state == DriveState.ENABLED:
+                self._check_quiet()
+            return None
+        while type(event) is codec.Sync:
+            behind = endpoint.recv(0)
+            if behind is None:
+                self._on_sync(event.counter)
+                return event
+            self.late_syncs += 1
+            self._on_sync(event.counter, reply=False)
+            event = behind
+        self._on_command(event)
+        return event
+
     def serve_pending(self):
         """Act on every SYNC and TORQUE_CMD already waiting, without waiting for more.
 
@@ -208,7 +240,7 @@ class VirtualDrive:
             handled += 1
         return handled
 
-    def _on_sync(self, counter):
+    def _on_sync(self, counter, reply=True):
         cfg = self.config
         inject = self.inject
         if inject is not self._active:
@@ -234,9 +266,11 @@ class VirtualDrive:
                 self._slip = _motor_register(self._slip + inject.slip_counts)
                 self.injected.slip_periods += 1
             ep = self.endpoint
-            ep.send_feedback(reply_counter, _motor_register(act.motor_counts() + self._slip),
-                             act.load_counts())
-            ep.send_torque_sensor(reply_counter, act.sensor_torque_nm())
+            if reply:
+                ep.send_feedback(reply_counter,
+                                 _motor_register(act.motor_counts() + self._slip),
+                                 act.load_counts())
+                ep.send_torque_sensor(reply_counter, act.sensor_torque_nm())
             if self.periods % cfg.heartbeat_every == 0:
                 ep.send_status(int(self.state), int(self.fault_code))
             if mode == 'garbage':

@@ -32,7 +32,7 @@ from tsic_ros import topics
 from tsic_ros.console import run_cli
 from tsic_ros.exceptions import ConfigError, TsicError
 from tsic_ros.hal.virtual_drive import InjectConfig, VirtualDrive
-from tsic_ros.nodes import messages, ros_params
+from tsic_ros.nodes import late_log, messages, ros_params
 from tsic_ros.runtime import sections
 from tsic_ros.runtime.control_loop import LoopConfig
 from tsic_ros.runtime.drive_process import DriveProcess, DriveSetup, due_period
@@ -48,6 +48,10 @@ INJECT = 'inject'
 PRIORITY = 70
 # The relay thread's wait for the drive process's records, s (how soon it sees a stop).
 RELAY_WAIT_S = 0.1
+# The relay takes the drive process's records in batches this far apart (s): a reader
+# waiting on the pipe is woken by every record, so the drive's reply thread paid a wake-up
+# of another CPU each period, and the relay and the recorder ran a thousand times a second.
+RELAY_BATCH_S = 0.005
 
 
 class PlantNode(Node):
@@ -206,6 +210,7 @@ class PlantNode(Node):
                     return
                 for period in periods:
                     self._publish_period(period)
+                self._stop.wait(RELAY_BATCH_S)
         except Exception as exc:  # noqa: BLE001 - rclpy raises its RCLError
             if self.context.ok() and not self._stop.is_set():
                 self.get_logger().error(f'plant: publishing failed: {exc!r}')
@@ -262,10 +267,16 @@ class PlantNode(Node):
             self._thread.join(2.0)
         if self._process is not None:
             self._process.close()
-            dropped = self._process.counters.get('dropped', 0)
+            counters = self._process.counters
+            late = counters.get('late_syncs', 0)
+            if late:
+                late_log.log(self, 'info', f"drive process: {late} of "
+                             f"{counters.get('periods', 0)} SYNCs run unanswered: it had "
+                             'fallen behind the bus (another frame came after them)')
+            dropped = counters.get('dropped', 0)
             if dropped:
-                self.get_logger().warn(f'ground truth: {dropped} periods dropped by a full '
-                                       'pipe (the relay thread fell behind)')
+                late_log.log(self, 'warning', f'ground truth: {dropped} periods dropped by '
+                             'a full pipe (the relay thread fell behind)')
         if self._transport is not None:
             self._transport.close()
 

@@ -40,7 +40,7 @@ from tsic_ros.bag.writer import (
     COMPRESSIONS, DEFAULT_CHUNK_SIZE, BagWriter, starts_with_header)
 from tsic_ros.console import run_cli
 from tsic_ros.exceptions import ConfigError, TsicError
-from tsic_ros.nodes import ros_params
+from tsic_ros.nodes import late_log, ros_params
 from tsic_ros.nodes.taken_group import TakenDirectly
 
 NODE_NAME = 'recorder'
@@ -381,10 +381,7 @@ class RecorderNode(Node):
         counts = self._writer.topic_counts
         text = (f'wrote {self._writer.message_count} messages in {seconds:.1f} s to '
                 f'{self.bag_path} ({", ".join(f"{t}: {n}" for t, n in counts.items()) or "none"})')
-        if rclpy.ok(context=self.context):
-            self.get_logger().info(text)
-        else:  # after a signal the context is gone, and with it the /rosout publisher
-            print(f'[INFO] [{NODE_NAME}]: {text}', file=sys.stderr)
+        late_log.log(self, 'info', text)
 
     def destroy_node(self):
         self.close()

@@ -13,14 +13,16 @@ The node's side (:class:`DriveProcess`) starts it with `python -m` and two descr
 
 - a control socket (:class:`multiprocessing.connection.Connection`): the
   :class:`DriveSetup` first, then changes (:meth:`DriveProcess.update`), read by the
-  child between frames (one `poll` after each, off the reply path), and `stop`; the child
+  child between frames (one `poll(0)` after each, off the reply path), and `stop`; the child
   answers `ready` (or the error that kept it from opening the bus) and, at the end, its
   counters;
 - a pipe of fixed :data:`RECORD`s, one per period that has something to publish (the
   ground truth every `publish_every` periods, the clock every `clock_every`), written
   without waiting: a full pipe (1 MiB, ~18 s at 1 kHz) drops the record and counts it.
 
-The child dies with its parent (`PR_SET_PDEATHSIG`) and in a session of its own, so that
+The child serves the bus with :meth:`VirtualDrive.serve_latest`: when the host has held
+it up, it runs the periods it missed and answers the SYNC it catches up to, not each one
+late. It dies with its parent (`PR_SET_PDEATHSIG`) and in a session of its own, so that
 a Ctrl-C at the terminal reaches it only through the node, which stops it.
 """
 
@@ -286,10 +288,14 @@ def _serve(control, truth_fd):
         status = realtime.apply(setup.priority) if setup.priority else 'not applied'
         realtime.freeze_heap()
         control.send(('ready', (transport.name, status)))
-        serve, poll = drive.serve_one, control.poll
+        # A poll object made once: Connection.poll builds a selector on every call, 35 us
+        # a call profiled here, twice a period on the reply path's thread.
+        waiting = select.poll()
+        waiting.register(control.fileno(), select.POLLIN)
+        serve, poll = drive.serve_latest, waiting.poll
         while True:
             serve(0.1)
-            if poll():
+            if poll(0):
                 changes = control.recv()
                 if changes == 'stop':
                     break
@@ -303,6 +309,7 @@ def _serve(control, truth_fd):
         transport.close()
     try:
         control.send(('stopped', {'periods': drive.periods if drive else 0,
+                                  'late_syncs': drive.late_syncs if drive else 0,
                                   'dropped': writer.dropped}))
     except OSError:
         pass
