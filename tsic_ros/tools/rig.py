@@ -30,8 +30,9 @@ latches `drive silent` when `loop.max_missed_cycles` (10) replies in a row miss 
 timeout (0.6 period). Between Python processes over udp_multicast on this project's
 2-core VM, with the plant's drive in a process of its own, a 60 s run at 1 kHz that ends
 without a fault misses 0.01-0.07 % of the replies, at or below a bare python-can echo's
-in the same run; but about half the 60 s runs latched `drive silent` after a 10 ms stall
-of the host (README, `rig_timer`); `--free-run` runs reliably there.
+in the same run; but about half the 60 s runs latched `drive silent` after a stall of the
+host of 10-18 ms, which the bare echo saw too (README, `rig_timer`); `--free-run` runs
+reliably there.
 
 Ctrl-C (SIGINT), SIGTERM or SIGHUP stop all three: the controller first (zero torque,
 drive disabled), then the recorder (it writes what it still holds and closes the bag:
