@@ -186,11 +186,8 @@ class VirtualDrive:
 
         :returns: the event handled, or None when nothing came.
         """
-        event = self.endpoint.recv(timeout_s)
+        event = self._receive(timeout_s)
         if event is None:
-            # Only after a real wait: a poll (serve_pending) says nothing about the bus.
-            if timeout_s and self.state == DriveState.ENABLED:
-                self._check_quiet()
             return None
         if type(event) is codec.Sync:
             self._on_sync(event.counter)
@@ -210,14 +207,11 @@ class VirtualDrive:
 
         :returns: the last event handled, or None when nothing came.
         """
-        endpoint = self.endpoint
-        event = endpoint.recv(timeout_s)
+        event = self._receive(timeout_s)
         if event is None:
-            if timeout_s and self.state == DriveState.ENABLED:
-                self._check_quiet()
             return None
         while type(event) is codec.Sync:
-            behind = endpoint.recv(0)
+            behind = self.endpoint.recv(0)
             if behind is None:
                 self._on_sync(event.counter)
                 return event
@@ -297,6 +291,15 @@ class VirtualDrive:
         else:
             self._torque_nm = 0.0
             self._set_state(DriveState.DISABLED)
+
+    def _receive(self, timeout_s):
+        """The next SYNC or TORQUE_CMD within `timeout_s` s, or None; a wait that ends
+        with nothing runs the wall-clock watchdog."""
+        event = self.endpoint.recv(timeout_s)
+        if event is None and timeout_s and self.state == DriveState.ENABLED:
+            # Only after a real wait: a poll (serve_pending) says nothing about the bus.
+            self._check_quiet()
+        return event
 
     def _check_quiet(self):
         """The watchdog when no SYNC counts the periods: fault after the wall-clock time."""
