@@ -62,6 +62,7 @@ def test_the_rig_ran_as_processes_next_to_the_bare_echo(report):
     # The controller ran: past its boot (the drive up), cycles controlled.
     assert rig['cycles'] > rig['boot_cycles'] >= 100
     assert 0 <= rig['missed'] <= rig['cycles']
+    assert 0 <= rig['longest_missed_run'] <= rig['missed']
     assert fig['met'] == (not rig['fault']
                           and fig['rig_miss_fraction'] <= 2 * fig['echo_miss_fraction'])
     assert 'rig as processes, 1000 Hz timer' in bench.table(report)

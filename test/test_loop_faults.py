@@ -254,6 +254,27 @@ def test_overruns_are_counted_but_not_a_fault_when_off(rigs):
     assert 15 <= rig.loop.stats.missed_deadlines <= 25
 
 
+def test_the_longest_run_of_missed_replies_is_kept_and_ten_in_a_row_fault(rigs):
+    clock = SteppedClock(100.0)
+    rig = rigs(loop={'mode': 'timer', 'realtime': False, 'boot_cycles': 5},
+               drive={'heartbeat_every': 5}, clock=clock, waiter=clock.wait_until)
+    rig.loop.run(20)
+    assert not rig.loop.booting  # misses in the boot are not the loop's
+    for silent, answered in ((3, 5), (6, 5), (2, 5)):
+        rig.drive.inject = InjectConfig(mode='silent')
+        rig.loop.run(silent)
+        rig.drive.inject = InjectConfig()
+        rig.loop.run(answered)
+    stats = rig.loop.stats
+    assert not rig.loop.faulted
+    assert (stats.missed_feedback, stats.longest_missed_run) == (11, 6)
+    rig.drive.inject = InjectConfig(mode='silent')
+    rig.loop.run(rig.loop.config.max_missed_cycles)
+    assert rig.loop.fault_reason == 'drive silent for 10 cycles'
+    summary = stats.summary(rig.loop.config.period_s)
+    assert summary['longest_missed_run'] == 10 and summary['missed_feedback'] == 21
+
+
 # -- the wait for the drive at start (timer mode) -------------------------------------------
 
 def test_the_joint_is_controlled_once_the_drive_has_answered_and_said_its_state(rigs):

@@ -246,6 +246,9 @@ class LoopStats:
         """Timer mode: cycles whose work ended after the next deadline."""
         self.longest_overrun_streak = 0
         self.missed_feedback = 0
+        self.longest_missed_run = 0
+        """The most cycles in a row without a current FEEDBACK (the loop faults at
+        `loop.max_missed_cycles`)."""
         self.rejected_commands = 0
         self.boot_cycles = 0
         """Timer mode: cycles run before the drive was up (see LoopConfig.boot_cycles)."""
@@ -264,6 +267,7 @@ class LoopStats:
             'overruns': self.overruns,
             'longest_overrun_streak': self.longest_overrun_streak,
             'missed_feedback': self.missed_feedback,
+            'longest_missed_run': self.longest_missed_run,
             'rejected_commands': self.rejected_commands,
             'boot_cycles': self.boot_cycles,
         }
@@ -437,13 +441,16 @@ class ControlLoop:
             self._publish_faulted(t_s, result)
             return
         reason = self._fault_of(result)
-        if reason is None and not result.feedback_ok:
-            # One lost reply: hold the last torque, as a drive would between commands.
-            self.stats.missed_feedback += 1
-            link.send_torque(self._tau, enable=True)
-            return
+        if not result.feedback_ok:
+            stats = self.stats
+            stats.missed_feedback += 1
+            if result.missed_cycles > stats.longest_missed_run:
+                stats.longest_missed_run = result.missed_cycles
+            if reason is None:
+                # One lost reply: hold the last torque, as a drive would between commands.
+                link.send_torque(self._tau, enable=True)
+                return
         if reason is not None:
-            self.stats.missed_feedback += not result.feedback_ok
             self._enter_fault(reason)
             link.send_torque(0.0, enable=False)
             self._publish_faulted(t_s, result)

@@ -497,7 +497,8 @@ def table(result):
         r, e = rig['rig'], rig['echo']
         lines.append(
             f'  rig as processes, {r["rate_hz"]:g} Hz timer, {r["duration_s"]:g} s: missed '
-            f'{r["missed"]}/{r["cycles"] - r["boot_cycles"]}, fault: {r["fault"] or "none"}; '
+            f'{r["missed"]}/{r["cycles"] - r["boot_cycles"]} (longest run '
+            f'{r["longest_missed_run"]}), fault: {r["fault"] or "none"}; '
             f'bare echo {e["missed"]}/{e["sent"]} (longest run {e["longest_miss_streak"]}, '
             f'round trip p50 {_num(e["rtt_p50_us"])} us, p99 {_num(e["rtt_p99_us"])} us)   '
             f'{_verdict(tg["rig_timer"])}')

@@ -10,7 +10,8 @@ bare python-can echo between two processes measured in the same run (issue 11 it
 2. The rig: `tsic-rig --duration S --rate R` (plant, recorder and controller as three
    processes on udp_multicast, the controller in timer mode), its `controller at the
    end:` line read back: the loop's missed replies (`missed_feedback`, cycles it ran
-   without a current FEEDBACK, its boot excluded) and whether it faulted.
+   without a current FEEDBACK, its boot excluded), the longest run of them, and whether
+   it faulted.
 
 The figure compares the miss fractions: the rig's should be at most twice the echo's
 (the issue's target), and the rig must end without a fault.
@@ -60,6 +61,8 @@ class RigRun:
     cycles: int
     boot_cycles: int
     missed: int
+    longest_missed_run: int
+    """The most replies in a row it missed (`loop.max_missed_cycles` latches the fault)."""
     fault: str
     """The fault's reason, '' for none."""
     lateness_p99_us: float
@@ -228,7 +231,7 @@ def run_rig(rate_hz, duration_s, env=None):
     fault = '' if found.group(2) == 'none' else found.group(2)
     return RigRun(rate_hz, duration_s, int(values.get('cycles', 0)),
                   int(values.get('boot_cycles', 0)), int(values.get('missed_feedback', 0)),
-                  fault, float(values.get('lateness_p99_us', 'nan')), proc.returncode)
+                  int(values.get('longest_missed_run', 0)), fault, float(values.get('lateness_p99_us', 'nan')), proc.returncode)
 
 
 def measure(rate_hz=1000.0, echo_s=60.0, rig_s=60.0, env=None):

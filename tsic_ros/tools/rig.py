@@ -74,9 +74,9 @@ SPIN_S = 0.05
 # drive), then the recorder (it takes what is in flight) with the plant.
 NODES = ('plant', 'recorder', 'controller')
 # The controller's figures said at the end (`controller at the end: key value, ...`).
-SUMMARY_KEYS = ('cycles', 'boot_cycles', 'missed_feedback', 'feedback_missed', 'stale',
-                'deadline_misses', 'lateness_p99_us', 'lateness_max_us', 'overruns',
-                'longest_overrun_streak')
+SUMMARY_KEYS = ('cycles', 'boot_cycles', 'missed_feedback', 'longest_missed_run',
+                'feedback_missed', 'stale', 'deadline_misses', 'lateness_p99_us',
+                'lateness_max_us', 'overruns', 'longest_overrun_streak')
 STOP_ORDER = ('controller', 'recorder', 'plant')
 
 
