@@ -375,7 +375,7 @@ class RecorderNode(Node):
             if self._error is None:
                 raise
             # The recording already failed (and said so): the bag stays as a crash leaves it.
-            print(f'[ERROR] [{NODE_NAME}]: cannot close {self.bag_path}: {err}', file=sys.stderr)
+            late_log.log(self, 'error', f'cannot close {self.bag_path}: {err}')
             return
         seconds = time.monotonic() - self._started
         counts = self._writer.topic_counts

@@ -288,8 +288,8 @@ def _serve(control, truth_fd):
         status = realtime.apply(setup.priority) if setup.priority else 'not applied'
         realtime.freeze_heap()
         control.send(('ready', (transport.name, status)))
-        # A poll object made once: Connection.poll builds a selector on every call, 35 us
-        # a call profiled here, twice a period on the reply path's thread.
+        # A poll object made once: Connection.poll builds a selector on every call (35 us
+        # a call under cProfile here), twice a period on the reply path's thread.
         waiting = select.poll()
         waiting.register(control.fileno(), select.POLLIN)
         serve, poll = drive.serve_latest, waiting.poll
