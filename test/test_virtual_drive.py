@@ -32,13 +32,13 @@ class Bench:
     """A VirtualDrive and a raw controller end on one fresh `virtual` channel, stepped in
     lockstep in this thread: each call sends a frame, then the drive handles it."""
 
-    def __init__(self, inject=None, **drive):
+    def __init__(self, inject=None, step_ahead=False, **drive):
         self.channel = f'tsic-vd-{uuid.uuid4().hex[:8]}'
         self.device = CanTransport('virtual', self.channel)
         self.peer = CanTransport('virtual', self.channel)
         self.actuator = Actuator(PlantParams(), Scenario(), TS_S)
         self.drive = VirtualDrive(DeviceEndpoint(self.device, NODE), self.actuator,
-                                  DriveConfig(**drive), inject=inject)
+                                  DriveConfig(**drive), inject=inject, step_ahead=step_ahead)
         self.counter = 0xFF
 
     def sync(self):
@@ -72,8 +72,8 @@ class Bench:
 def bench_factory():
     benches = []
 
-    def make(inject=None, **drive):
-        benches.append(Bench(inject, **drive))
+    def make(inject=None, step_ahead=False, **drive):
+        benches.append(Bench(inject, step_ahead, **drive))
         return benches[-1]
 
     yield make
@@ -208,6 +208,50 @@ def test_serve_latest_runs_the_periods_it_fell_behind_and_answers_only_the_last(
     # Every period ran (the plant's time is the bus's), two of them unanswered.
     assert bench.drive.periods - start == 3 and bench.drive.late_syncs == 2
     assert bench.drive.state == DriveState.ENABLED
+
+
+# --- step_ahead -----------------------------------------------------------------------------
+
+def test_step_ahead_runs_the_period_at_the_command(bench_factory):
+    bench = bench_factory(step_ahead=True)
+    plain = bench_factory()
+    bench.sync()
+    plain.cycle(torque=-0.3)
+    assert bench.actuator.t_s == pytest.approx(TS_S)
+    bench.command(torque=0.2)
+    # The next period is run at the command; the SYNC then only answers.
+    assert bench.actuator.t_s == pytest.approx(2 * TS_S)
+    bench.command(torque=0.2)  # the same torque again: not run twice
+    assert bench.actuator.t_s == pytest.approx(2 * TS_S)
+    bench.command(torque=-0.3)  # another: run again from where the period began
+    plain.sync()
+    assert bench.actuator.state() == plain.actuator.state()
+    bench.sync()
+    assert bench.actuator.state() == plain.actuator.state() and bench.drive.periods == 2
+
+
+def test_step_ahead_answers_bit_for_bit_as_a_drive_that_steps_at_the_sync(bench_factory):
+    rng = random.Random(5)
+    plain = bench_factory(command_timeout_cycles=4, heartbeat_every=7)
+    ahead = bench_factory(step_ahead=True, command_timeout_cycles=4, heartbeat_every=7)
+    scenarios = [Scenario(), Scenario(user_torque_nm=0.3),
+                 Scenario(wall=True, wall_angle_rad=0.01)]
+    for step in range(400):
+        # Between a command and its SYNC: another torque, a fault, a new scenario.
+        if rng.random() < 0.05:
+            inject = InjectConfig(mode=rng.choice(('none', 'emcy', 'silent', 'garbage')),
+                                  emcy_code=rng.randint(1, 9), seed=rng.randint(0, 99))
+            plain.drive.inject = ahead.drive.inject = inject
+        if rng.random() < 0.05:
+            plain.actuator.scenario = ahead.actuator.scenario = rng.choice(scenarios)
+        answers = plain.sync(), ahead.sync()
+        assert answers[0] == answers[1], step
+        assert plain.actuator.state() == ahead.actuator.state(), step
+        for _ in range(rng.choice((0, 1, 1, 1, 2))):
+            command = dict(torque=rng.uniform(-0.7, 0.7), enable=rng.random() < 0.9,
+                           fault_reset=rng.random() < 0.1)
+            assert plain.command(**command) == ahead.command(**command), step
+    assert plain.drive.periods == ahead.drive.periods == 400
 
 
 # --- heartbeat ------------------------------------------------------------------------------

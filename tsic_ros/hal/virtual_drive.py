@@ -129,10 +129,17 @@ class VirtualDrive:
     :param on_period: called with the actuator after every period (ground truth, clock)
     :param inject: :class:`InjectConfig`; assign :attr:`inject` to change it live (read
         once per period, at the SYNC)
+    :param step_ahead: run the next period as soon as a command sets its torque, so that
+        the SYNC finds it done and is answered at once, as a drive answers with encoders
+        latched at the SYNC. The replies are the same, bit for bit: a period run ahead
+        is run again from where it started when the SYNC finds another torque in force
+        (a later command, a fault, an injection) or another scenario. The actuator is
+        then a period ahead between a command and its SYNC: only for a drive whose
+        actuator nobody reads between periods but `on_period` (the drive process).
     """
 
     def __init__(self, endpoint, actuator: Actuator, config: DriveConfig, on_period=None,
-                 inject=None):
+                 inject=None, step_ahead=False):
         self.endpoint = endpoint
         self.actuator = actuator
         self.config = config
@@ -147,6 +154,9 @@ class VirtualDrive:
         self._since_command = 0
         self._command_wall_s = time.monotonic()
         self._on_period = on_period
+        self._step_ahead = step_ahead
+        # The period run ahead: (its torque, its scenario, the actuator's state before).
+        self._ahead = None
         # The injection in force this period: a new `inject` takes effect at a SYNC.
         self._active = InjectConfig()
         self._silent = False
@@ -163,7 +173,8 @@ class VirtualDrive:
         self._garbage_never = frozenset((codec.SYNC_ID, codec.torque_cmd_id(node)))
 
     @classmethod
-    def for_joint(cls, transport, joint, ts_s, on_period=None, inject=None):
+    def for_joint(cls, transport, joint, ts_s, on_period=None, inject=None,
+                  step_ahead=False):
         """The drive of `joint` on `transport`, with an actuator of its own.
 
         :param joint: :class:`~tsic_ros.runtime.sections.JointParameters` (its `plant`,
@@ -172,7 +183,7 @@ class VirtualDrive:
         """
         actuator = Actuator(joint.plant, joint.scenario, ts_s)
         return cls(DeviceEndpoint(transport, joint.can.node_id), actuator, joint.drive,
-                   on_period, inject=inject)
+                   on_period, inject=inject, step_ahead=step_ahead)
 
     @property
     def slip_offset_counts(self):
@@ -249,9 +260,13 @@ class VirtualDrive:
             self._since_command += 1
             if self._since_command > cfg.command_timeout_cycles:
                 self._fault(FaultCode.COMMAND_TIMEOUT)
-        torque = self._torque_nm if self.state == DriveState.ENABLED else 0.0
+        torque = self._torque_in_force()
         act = self.actuator
-        act.step(torque)
+        ahead, self._ahead = self._ahead, None
+        if ahead is None or ahead[0] != torque or ahead[1] is not act.scenario:
+            if ahead is not None:
+                act.restore(ahead[2])
+            act.step(torque)
         self.periods += 1
         if mode == 'silent':
             self.injected.silent_periods += 1
@@ -291,6 +306,25 @@ class VirtualDrive:
         else:
             self._torque_nm = 0.0
             self._set_state(DriveState.DISABLED)
+        if self._step_ahead:
+            self._run_ahead()
+
+    def _torque_in_force(self):
+        """N·m the motor gets over the next period: the command while enabled, else 0."""
+        return self._torque_nm if self.state == DriveState.ENABLED else 0.0
+
+    def _run_ahead(self):
+        """The next period now, with the torque just commanded (see `step_ahead`)."""
+        act = self.actuator
+        torque = self._torque_in_force()
+        ahead = self._ahead
+        if ahead is not None:
+            if ahead[0] == torque and ahead[1] is act.scenario:
+                return
+            act.restore(ahead[2])
+        start = act.state()
+        act.step(torque)
+        self._ahead = (torque, act.scenario, start)
 
     def _receive(self, timeout_s):
         """The next SYNC or TORQUE_CMD within `timeout_s` s, or None; a wait that ends

@@ -19,6 +19,9 @@ STRIBECK_SPAN = 6.0
 # stay accurate (1 ms: five parts, as close to a fine reference as 10 sub-steps or closer,
 # for about their cost; 1e-9 spare so that 200 µs is one part).
 EXACT_MAX_TS = 200e-6 * (1.0 + 1e-9)
+# What a period changes (Actuator.state): the time, both inertias' state, the torques.
+STATE_FIELDS = ('t_s', 'theta_m_rad', 'omega_m_rad_s', 'theta_l_rad', 'omega_l_rad_s',
+                'tau_m_nm', 'tau_s_nm', 'tau_ext_nm', 'tau_contact_nm')
 # Changes of the gear's mode (engage, leave a flank) located within one exact period; a
 # period with more is sub-stepped.
 MAX_EVENTS = 6
@@ -523,6 +526,16 @@ class Actuator:
         self._exact = (tuple(exact_stepper(p, sc, self.ts_s / self._parts, hung, self._modal)
                              for hung in (False, True))
                        if adaptive else (_never, _never))
+
+    def state(self):
+        """Everything a period changes, for :meth:`restore` (an undo of periods run ahead
+        of time: the drive that steps as soon as it has its torque)."""
+        return tuple(getattr(self, name) for name in STATE_FIELDS)
+
+    def restore(self, state):
+        """Back to a :meth:`state`: the next period starts from there."""
+        for name, value in zip(STATE_FIELDS, state):
+            setattr(self, name, value)
 
     def reset(self):
         """Rest at the scenario's starting angle, gear centred in its backlash."""

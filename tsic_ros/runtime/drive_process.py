@@ -283,7 +283,7 @@ def _serve(control, truth_fd):
     drive = None
     try:
         drive = VirtualDrive.for_joint(transport, joint, 1.0 / setup.rate_hz, writer,
-                                       setup.inject)
+                                       setup.inject, step_ahead=True)
         writer.drive = drive
         status = realtime.apply(setup.priority) if setup.priority else 'not applied'
         realtime.freeze_heap()
