@@ -63,9 +63,13 @@ def test_the_rig_ran_as_processes_next_to_the_bare_echo(report):
     assert rig['cycles'] > rig['boot_cycles'] >= 100
     assert 0 <= rig['missed'] <= rig['cycles']
     assert 0 <= rig['longest_missed_run'] <= rig['missed']
+    # Each phase's own minute of the host: its steal, from /proc/stat.
+    assert 0.0 <= echo['steal_pct'] <= 100.0 and 0.0 <= rig['steal_pct'] <= 100.0
     assert fig['met'] == (not rig['fault']
                           and fig['rig_miss_fraction'] <= 2 * fig['echo_miss_fraction'])
-    assert 'rig as processes, 1000 Hz timer' in bench.table(report)
+    line = next(line for line in bench.table(report).splitlines()
+                if 'rig as processes, 1000 Hz timer' in line)
+    assert line.count('steal') == 2
 
 
 def test_no_section_failed(report):

@@ -138,23 +138,6 @@ def _progress(text):
     print(f'[{PROG}] {text}', file=sys.stderr, flush=True)
 
 
-def _cpu_times():
-    try:
-        with open('/proc/stat', encoding='ascii') as f:
-            fields = f.readline().split()[1:]
-        return [int(x) for x in fields]
-    except (OSError, ValueError):
-        return None
-
-
-def _steal_pct(before, after):
-    if not before or not after or len(before) < 8:
-        return None
-    delta = [b - a for a, b in zip(before, after)]
-    total = sum(delta[:8])
-    return 100.0 * delta[7] / total if total > 0 else None
-
-
 def _loadavg():
     try:
         return list(os.getloadavg())
@@ -202,7 +185,9 @@ def run(scale, sections=SECTIONS, timer_s=None, analyze_s=None, workdir=None,
               'rig_timer': None}
     details, profiles, errors = {}, {}, {}
     env = _ros_env()
-    cpu0, t0 = _cpu_times(), time.monotonic()
+    from tsic_ros.tools.bench_ros import host_cpu, host_window
+
+    cpu0, t0 = host_cpu(), time.monotonic()
     host = {'python': platform.python_version(), 'machine': platform.machine(),
             'cpus': os.cpu_count(), 'loadavg_start': _loadavg(),
             'ros_domain_id': env['ROS_DOMAIN_ID']}
@@ -373,7 +358,7 @@ def run(scale, sections=SECTIONS, timer_s=None, analyze_s=None, workdir=None,
     if result['calibration_ns'] and result['step_us']:
         details['step_in_calibration_loops'] = (result['step_us']['median'] * 1000.0
                                                 / result['calibration_ns']['median'])
-    host.update(loadavg_end=_loadavg(), steal_pct=_steal_pct(cpu0, _cpu_times()),
+    host.update(loadavg_end=_loadavg(), steal_pct=host_window(cpu0, host_cpu()).get('steal_pct'),
                 wall_s=time.monotonic() - t0)
     result['targets'] = targets(result)
     result['profiles'] = profiles
@@ -498,9 +483,10 @@ def table(result):
         lines.append(
             f'  rig as processes, {r["rate_hz"]:g} Hz timer, {r["duration_s"]:g} s: missed '
             f'{r["missed"]}/{r["cycles"] - r["boot_cycles"]} (longest run '
-            f'{r["longest_missed_run"]}), fault: {r["fault"] or "none"}; '
-            f'bare echo {e["missed"]}/{e["sent"]} (longest run {e["longest_miss_streak"]}, '
-            f'round trip p50 {_num(e["rtt_p50_us"])} us, p99 {_num(e["rtt_p99_us"])} us)   '
+            f'{r["longest_missed_run"]}, steal {_num(r.get("steal_pct"))} %), fault: '
+            f'{r["fault"] or "none"}; bare echo {e["missed"]}/{e["sent"]} (longest run '
+            f'{e["longest_miss_streak"]}, steal {_num(e.get("steal_pct"))} %, round trip '
+            f'p50 {_num(e["rtt_p50_us"])} us, p99 {_num(e["rtt_p99_us"])} us)   '
             f'{_verdict(tg["rig_timer"])}')
     lines.extend(_ros_lines(result.get('details') or {}))
     lines.append('')

@@ -14,7 +14,9 @@ bare python-can echo between two processes measured in the same run (issue 11 it
    it faulted.
 
 The figure compares the miss fractions: the rig's should be at most twice the echo's
-(the issue's target), and the rig must end without a fault.
+(the issue's target), and the rig must end without a fault. Each phase also records the
+hypervisor's steal over its own minute (`steal_pct`): the host is noisier in some
+minutes than in others, and a run's echo and rig do not share a minute.
 """
 
 import dataclasses
@@ -46,6 +48,8 @@ class EchoResult:
     longest_miss_streak: int
     rtt_p50_us: float
     rtt_p99_us: float
+    steal_pct: float = None
+    """The hypervisor's share of all CPUs' time over the echo, % (None: unknown)."""
 
     @property
     def miss_fraction(self):
@@ -67,6 +71,8 @@ class RigRun:
     """The fault's reason, '' for none."""
     lateness_p99_us: float
     exit_code: int
+    steal_pct: float = None
+    """The hypervisor's share of all CPUs' time over the rig's run, % (None: unknown)."""
 
     @property
     def miss_fraction(self):
@@ -101,6 +107,14 @@ class RigTimer:
                 'echo_miss_fraction': self.echo.miss_fraction,
                 'rig_miss_fraction': self.rig.miss_fraction, 'ratio': self.ratio,
                 'met': self.met}
+
+
+def _steal_pct(before):
+    """Steal over all CPUs since the :func:`~tsic_ros.tools.bench_ros.host_cpu` sample
+    `before`, % (None where /proc/stat is not there)."""
+    from tsic_ros.tools.bench_ros import host_cpu, host_window
+
+    return host_window(before, host_cpu()).get('steal_pct')
 
 
 def _fifo(priority):
@@ -140,6 +154,7 @@ def run_echo(rate_hz, duration_s):
     import can
 
     from tsic_ros.runtime.pacing import Pacer
+    from tsic_ros.tools.bench_ros import host_cpu
     from tsic_ros.tools.rig import free_port, multicast_group
 
     group, port = multicast_group(), free_port()
@@ -162,10 +177,12 @@ def run_echo(rate_hz, duration_s):
         # later (tsic-rig) would inherit it from the main thread.
         cycles = int(round(duration_s * rate_hz))
         out = []
+        cpu = host_cpu()
         worker = threading.Thread(target=lambda: out.append(
             _echo_cycles(bus, Pacer(period), cycles, timeout)))
         worker.start()
         worker.join()
+        steal = _steal_pct(cpu)
         rtts, missed, longest = out[0]
     finally:
         bus.shutdown()
@@ -176,7 +193,7 @@ def run_echo(rate_hz, duration_s):
     def pct(q):
         return rtts[min(len(rtts) - 1, int(q * len(rtts)))] * 1e6 if rtts else float('nan')
 
-    return EchoResult(rate_hz, cycles, missed, longest, pct(0.5), pct(0.99))
+    return EchoResult(rate_hz, cycles, missed, longest, pct(0.5), pct(0.99), steal)
 
 
 def _echo_cycles(bus, pacer, cycles, timeout):
@@ -216,13 +233,16 @@ def run_rig(rate_hz, duration_s, env=None):
 
     :raises RuntimeError: when the rig printed no `controller at the end:` line.
     """
+    from tsic_ros.tools.bench_ros import host_cpu
     from tsic_ros.tools.rig import executable
 
+    cpu = host_cpu()
     with tempfile.TemporaryDirectory(prefix='tsic_bench_rig_') as out:
         proc = subprocess.run(
             executable('rig') + ['--duration', f'{duration_s:g}', '--rate', f'{rate_hz:g}',
                                  '--out', out, '--log-level', 'warn'],
             capture_output=True, text=True, env=env, timeout=duration_s + 180.0)
+    steal = _steal_pct(cpu)
     found = _SUMMARY.search(proc.stdout)
     if found is None:
         raise RuntimeError('tsic-rig printed no "controller at the end" line: '
@@ -231,7 +251,8 @@ def run_rig(rate_hz, duration_s, env=None):
     fault = '' if found.group(2) == 'none' else found.group(2)
     return RigRun(rate_hz, duration_s, int(values.get('cycles', 0)),
                   int(values.get('boot_cycles', 0)), int(values.get('missed_feedback', 0)),
-                  int(values.get('longest_missed_run', 0)), fault, float(values.get('lateness_p99_us', 'nan')), proc.returncode)
+                  int(values.get('longest_missed_run', 0)), fault,
+                  float(values.get('lateness_p99_us', 'nan')), proc.returncode, steal)
 
 
 def measure(rate_hz=1000.0, echo_s=60.0, rig_s=60.0, env=None):
