@@ -70,8 +70,10 @@ def _templates_of(joint):
     by the message builders of :mod:`tsic_ros.nodes.messages`."""
     labels = topics.CONTROLLER_STATE_LABELS
     return (
-        messages.MessageTemplate(lambda stamp, v: messages.joint_state(stamp, joint, *v), 3, 987654.0),
-        messages.MessageTemplate(lambda stamp, v: messages.wrench_z(stamp, joint, v[0]), 1, 876543.0),
+        messages.MessageTemplate(lambda stamp, v: messages.joint_state(stamp, joint, *v), 3,
+                                 987654.0),
+        messages.MessageTemplate(lambda stamp, v: messages.wrench_z(stamp, joint, v[0]), 1,
+                                 876543.0),
         messages.MessageTemplate(lambda stamp, v: messages.labelled(stamp, labels, v), len(labels),
                     654321.0))
 

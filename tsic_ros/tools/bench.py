@@ -22,10 +22,11 @@ every topic, tsic-recorder subscribed), lockstep_ros_2proc_hz (`ros`: tsic-plant
 tsic-controller as two processes over udp_multicast, with tsic-recorder), demo_s
 (section `demo`: the whole tsic-demo; not run at test scale), rig_timer (section `rig`:
 tsic-rig as three processes in timer mode at 1 kHz for 60 s, its missed replies next to a
-bare python-can echo's between two processes in the same run; `bench_rig`). `targets` says which figure
-meets its reference target, `profiles` where the controller, plant and loop time goes
-(cProfile), `details` how each figure was obtained (for the `ros` and `demo` figures the
-CPU time of every process and thread per cycle too, and the calibration loop just before).
+bare python-can echo's between two processes in the same run; `bench_rig`). `targets` says
+which figure meets its reference target, `profiles` where the controller, plant and loop
+time goes (cProfile), `details` how each figure was obtained (for the `ros` and `demo`
+figures the CPU time of every process and thread per cycle too, and the calibration loop
+just before).
 The machines are shared VMs with hypervisor stalls (SPEC §9): trust medians, compare timer
 figures only with their floor, and read `host.steal_pct`.
 
@@ -102,7 +103,8 @@ SCALES = {
 TIMER_RATES = (1000, 2000)
 RIG_RATE_HZ = 1000.0
 TARGETS = {
-    'step_us': 5.0, 'sim_rtf': 20.0, 'loop_busy_us': 30.0, 'lockstep_hz': 5000.0, 'timer_p99_margin_us': 50.0,
+    'step_us': 5.0, 'sim_rtf': 20.0, 'loop_busy_us': 30.0, 'lockstep_hz': 5000.0,
+    'timer_p99_margin_us': 50.0,
     'timer_missed_margin': 0.001, 'recorder_msgs_per_s': 20000.0,
     'analyze_msgs_per_s': 200000.0, 'analyze_peak_rss_mb': 500.0,
     'lockstep_ros_hz': 2000.0, 'lockstep_ros_2proc_hz': 2000.0, 'demo_s': 30.0,

@@ -41,8 +41,8 @@ class LoopRig:
     :param limits: the loop's JointLimits (default: their defaults)
     :param waiter, clock: the loop's timer-mode pacing (see ControlLoop), for a test
         that runs `loop.run(cycles)` itself
-    :param bus: the bus, a CanConfig (default: python-can's in-process `virtual` bus on a channel of
-        its own); `CanConfig(interface='socketcan', channel='vcan0')` puts every frame
+    :param bus: the bus, a CanConfig (default: python-can's in-process `virtual` bus on a
+        channel of its own); `CanConfig(interface='socketcan', channel='vcan0')` puts every frame
         through the kernel's CAN stack, one SYNC master per bus
     """
 

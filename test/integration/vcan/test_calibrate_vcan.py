@@ -27,7 +27,8 @@ PLANTS = {
 }
 # 500 Hz (the node's default is 1 kHz) halves the cycles: 8 000 a plant, ~3 min for all
 # four in the guest; the values stay within 2 % (checked on the host).
-QUICK = ['--set', 'loop.rate_hz=500', '--set', 'calibrate.encoder_move_s=1.0', '--set', 'calibrate.backlash_passes=4',
+QUICK = ['--set', 'loop.rate_hz=500', '--set', 'calibrate.encoder_move_s=1.0',
+         '--set', 'calibrate.backlash_passes=4',
          '--set', 'calibrate.backlash_pass_s=0.6', '--set', 'calibrate.friction_points=4',
          '--set', 'calibrate.smooth_points=1', '--set', 'calibrate.friction_ramp_s=0.15',
          '--set', 'calibrate.friction_hold_s=0.3', '--set', 'calibrate.inertia_periods=2',
