@@ -1,8 +1,11 @@
 """The CLIs' one error path: one line on stderr, exit 2 on bad input, 130 on Ctrl-C."""
 
+import os
+import signal
+
 import pytest
 
-from tsic_ros.console import ArgumentParser, note, one_line, run_cli
+from tsic_ros.console import ArgumentParser, note, one_line, run_cli, stop_on
 from tsic_ros.exceptions import BagError, ConfigError
 
 
@@ -42,6 +45,25 @@ def test_keyboard_interrupt_exits_130_quietly(capsys):
 
     assert run_cli('tsic-x', body) == 130
     assert capsys.readouterr().err == ''
+
+
+def test_a_stop_on_signal_unwinds_as_ctrl_c_and_exits_128_plus_it(capsys):
+    cleaned = []
+
+    def body():
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)  # delivered here, in the main thread
+            return 0
+        finally:
+            cleaned.append(True)
+
+    previous = signal.getsignal(signal.SIGTERM)
+    try:
+        stop_on(signal.SIGTERM)
+        assert run_cli('tsic-x', body) == 128 + signal.SIGTERM == 143
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+    assert cleaned == [True] and capsys.readouterr().err == ''
 
 
 def test_other_errors_are_bugs_and_keep_their_traceback():

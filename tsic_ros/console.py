@@ -7,7 +7,8 @@ Every tool runs its body through :func:`run_cli`::
 
 A :class:`~tsic_ros.exceptions.TsicError` (bad input: a config value, a file, the bus, a
 usage error from :class:`ArgumentParser`) or an OSError (a file that cannot be written)
-becomes `tsic-NAME: error: <message>` on one line and exit status 2; Ctrl-C exits 130 and
+becomes `tsic-NAME: error: <message>` on one line and exit status 2; Ctrl-C exits 130, a
+signal the tool stops on as on Ctrl-C (:func:`stop_on`, e.g. SIGTERM) 128 + its number, and
 a closed pipe (`tsic-analyze BAG | head`) 0, without a traceback. Anything else is a bug
 and keeps its traceback.
 
@@ -22,8 +23,8 @@ import sys
 
 from tsic_ros.exceptions import TsicError, UsageError
 
-__all__ = ['EXIT_INTERRUPTED', 'EXIT_USAGE', 'ArgumentParser', 'die_with_parent', 'note',
-           'one_line', 'run_cli']
+__all__ = ['EXIT_INTERRUPTED', 'EXIT_USAGE', 'ArgumentParser', 'Stopped', 'die_with_parent',
+           'note', 'one_line', 'run_cli', 'stop_on']
 
 EXIT_USAGE = 2
 # 128 + SIGINT, as a shell reports a command stopped by Ctrl-C.
@@ -38,11 +39,31 @@ def one_line(exc):
     return text or type(exc).__name__
 
 
+class Stopped(KeyboardInterrupt):
+    """A signal of :func:`stop_on` arrived: the tool stops as on Ctrl-C (its `finally`
+    blocks run), and :func:`run_cli` exits 128 + `signum`."""
+
+    def __init__(self, signum):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = int(signum)
+
+
+def stop_on(*signals):
+    """Stop the calling tool on each of `signals` as on Ctrl-C (raise :class:`Stopped` in
+    the main thread), so that its children and files are closed on the way out."""
+    def handler(signum, frame):
+        raise Stopped(signum)
+
+    for sig in signals:
+        signal.signal(sig, handler)
+
+
 def run_cli(prog, fn, *args, **kwargs):
     """Call `fn(*args, **kwargs)` and return its exit status (None counts as 0).
 
     :param prog: the command's name, e.g. `'tsic-experiment'`, which starts the message
-    :returns: fn's status, 2 after a TsicError, 130 after KeyboardInterrupt
+    :returns: fn's status, 2 after a TsicError, 130 after KeyboardInterrupt, 128 + the
+        signal after :class:`Stopped` (143 for SIGTERM, as a shell reports it)
     """
     try:
         status = fn(*args, **kwargs)
@@ -56,6 +77,8 @@ def run_cli(prog, fn, *args, **kwargs):
         sys.stdout.flush()
         print(f'{prog}: error: {one_line(exc)}', file=sys.stderr)
         return EXIT_USAGE
+    except Stopped as exc:
+        return 128 + exc.signum
     except KeyboardInterrupt:
         return EXIT_INTERRUPTED
     return 0 if status is None else status

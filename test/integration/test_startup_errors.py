@@ -180,5 +180,6 @@ def test_demo_children_die_with_it(tmp_path, sig):
         for pid in children:
             if _alive(pid):
                 os.kill(pid, signal.SIGKILL)
-    assert proc.returncode == (130 if sig == signal.SIGTERM else -signal.SIGKILL)
+    # 128 + SIGTERM, as a shell reports a command a SIGTERM stopped.
+    assert proc.returncode == (143 if sig == signal.SIGTERM else -signal.SIGKILL)
     assert 'Traceback' not in err

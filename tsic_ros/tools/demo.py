@@ -17,7 +17,7 @@ import sys
 import time
 
 from tsic_ros import topics
-from tsic_ros.console import ArgumentParser, die_with_parent, run_cli
+from tsic_ros.console import ArgumentParser, die_with_parent, run_cli, stop_on
 from tsic_ros.exceptions import TsicError
 
 WALL_RAD = 1.6
@@ -154,7 +154,7 @@ def run(args):
 def main(argv=None):
     # A SIGTERM stops the demo as Ctrl-C does: its recorder and analyses stop with it
     # (and die with it, by die_with_parent, if it is killed outright).
-    signal.signal(signal.SIGTERM, _interrupt)
+    stop_on(signal.SIGTERM)
     return run_cli('tsic-demo', _main, argv)
 
 
@@ -172,10 +172,6 @@ def _main(argv):
     # Before any folder or process: an unknown interface is one line, nothing left behind.
     check_interface(args.interface, '--interface')
     return run(args)
-
-
-def _interrupt(signum, frame):
-    raise KeyboardInterrupt
 
 
 if __name__ == '__main__':
