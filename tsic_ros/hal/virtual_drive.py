@@ -260,13 +260,8 @@ class VirtualDrive:
             self._since_command += 1
             if self._since_command > cfg.command_timeout_cycles:
                 self._fault(FaultCode.COMMAND_TIMEOUT)
-        torque = self._torque_in_force()
+        self._run_period(self._torque_in_force(), keep_start=False)
         act = self.actuator
-        ahead, self._ahead = self._ahead, None
-        if ahead is None or ahead[0] != torque or ahead[1] is not act.scenario:
-            if ahead is not None:
-                act.restore(ahead[2])
-            act.step(torque)
         self.periods += 1
         if mode == 'silent':
             self.injected.silent_periods += 1
@@ -307,24 +302,29 @@ class VirtualDrive:
             self._torque_nm = 0.0
             self._set_state(DriveState.DISABLED)
         if self._step_ahead:
-            self._run_ahead()
+            self._run_period(self._torque_in_force(), keep_start=True)
 
     def _torque_in_force(self):
         """N·m the motor gets over the next period: the command while enabled, else 0."""
         return self._torque_nm if self.state == DriveState.ENABLED else 0.0
 
-    def _run_ahead(self):
-        """The next period now, with the torque just commanded (see `step_ahead`)."""
+    def _run_period(self, torque, keep_start):
+        """The next period run with `torque` (N·m): the one run ahead when it had this
+        torque and scenario, else run now (from where it started, if one was run ahead).
+
+        :param keep_start: keep its start for another run (a command, see `step_ahead`);
+            False at the SYNC, which ends the period
+        """
         act = self.actuator
-        torque = self._torque_in_force()
         ahead = self._ahead
         if ahead is not None:
             if ahead[0] == torque and ahead[1] is act.scenario:
+                if not keep_start:
+                    self._ahead = None
                 return
             act.restore(ahead[2])
-        start = act.state()
+        self._ahead = (torque, act.scenario, act.state()) if keep_start else None
         act.step(torque)
-        self._ahead = (torque, act.scenario, start)
 
     def _receive(self, timeout_s):
         """The next SYNC or TORQUE_CMD within `timeout_s` s, or None; a wait that ends
