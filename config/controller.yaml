@@ -30,6 +30,7 @@ controller:
       realtime: true          # SCHED_FIFO + mlockall where the OS allows it
       priority: 80
       cpu: -1
+      cpu_latency_us: 0       # with realtime: idle CPUs wake within this, µs (-1: no request)
     # Each output topic every N loop cycles (cycle index k % N == 0, so rates and stamps
     # are exact), 1..100000; may change while active. In timer mode the loop hands its
     # samples to a publisher thread through a mailbox that never blocks it (a full one

@@ -7,6 +7,7 @@ is checked on a stand-in); the checks are on the JSON's shape and that every fig
 positive, finite number.
 """
 
+import copy
 import ipaddress
 import json
 import math
@@ -19,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from tsic_ros.tools import bench, bench_ros
+from tsic_ros.tools import bench, bench_rig, bench_ros
 
 EXE = Path(sys.executable).with_name('tsic-bench')
 SPREAD_FIGURES = ('calibration_ns', 'step_us', 'plant_step_us', 'sim_rtf', 'lockstep_hz',
@@ -69,7 +70,41 @@ def test_the_rig_ran_as_processes_next_to_the_bare_echo(report):
                           and fig['rig_miss_fraction'] <= 2 * fig['echo_miss_fraction'])
     line = next(line for line in bench.table(report).splitlines()
                 if 'rig as processes, 1000 Hz timer' in line)
-    assert line.count('steal') == 2
+    assert line.count('steal') == 2 and 'tsic-rig exit' not in line
+
+
+def test_a_rig_that_did_not_exit_0_says_so_on_its_failed_line(report):
+    failed = copy.deepcopy(report)
+    how = 'recorder (pid 7) was killed by SIGKILL; stopping the others'
+    failed['rig_timer']['rig'].update(exit_code=1, how_it_ended=how)
+    failed['rig_timer']['met'] = False
+    failed['targets'] = bench.targets(failed)
+    line = next(line for line in bench.table(failed).splitlines()
+                if 'rig as processes, 1000 Hz timer' in line)
+    assert f', tsic-rig exit 1 ({how}); bare echo' in line and line.endswith('FAIL')
+
+
+def test_an_echo_that_went_as_long_without_a_reply_as_a_fault_says_so(report):
+    stalled = copy.deepcopy(report)
+    stalled['rig_timer']['echo']['longest_miss_streak'] = 10
+    line = next(line for line in bench.table(stalled).splitlines()
+                if 'rig as processes, 1000 Hz timer' in line)
+    assert '(longest run 10 >= loop.max_missed_cycles 10, steal' in line
+    stalled['rig_timer']['echo']['longest_miss_streak'] = 9
+    line = next(line for line in bench.table(stalled).splitlines()
+                if 'rig as processes, 1000 Hz timer' in line)
+    assert '(longest run 9, steal' in line
+
+
+def test_how_the_rig_ended_is_its_failed_line_else_its_stopped_line():
+    stopped = ('tsic-rig: stopping (60 s elapsed)\n'
+               'tsic-rig: stopped: controller exited with 0, recorder exited with 1, '
+               'plant exited with 0\n')
+    assert bench_rig.how_it_ended(stopped) == ('controller exited with 0, recorder exited '
+                                               'with 1, plant exited with 0')
+    failed = 'tsic-rig: failed: plant (pid 9) exited with 1; stopping the others\n' + stopped
+    assert bench_rig.how_it_ended(failed) == 'plant (pid 9) exited with 1; stopping the others'
+    assert bench_rig.how_it_ended('[plant] stopped: nothing of the rig\n') == ''
 
 
 def test_no_section_failed(report):

@@ -1,10 +1,19 @@
-"""LatenessWindow (runtime/control_loop.py): the loop's lateness figures without a sort."""
+"""runtime/control_loop.py: the loop's lateness figures without a sort (LatenessWindow),
+and the real-time settings a timer loop holds while it runs."""
+
+import ctypes
+import os
+import struct
+import threading
 
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from tsic_ros.runtime import realtime
 from tsic_ros.runtime.control_loop import LatenessWindow, LoopStats
+from tsic_ros.runtime.pacing import SteppedClock
+from tsic_ros.tools.loop_rig import LoopRig
 
 LATENESS_S = st.floats(min_value=-1e-3, max_value=0.05, allow_nan=False)
 
@@ -55,3 +64,42 @@ def test_the_loop_stats_summary_takes_its_lateness_from_the_window():
     summary = stats.summary(1e-3)
     assert summary['lateness_p50_us'] == 30.0  # index 2 of 4, down to its µs
     assert summary['lateness_max_us'] == pytest.approx(40.5)
+
+
+def _cpu_latency_us():
+    with open(realtime.CPU_LATENCY_DEVICE, 'rb') as f:
+        return struct.unpack('=i', f.read(4))[0]
+
+
+@pytest.mark.parametrize('latency_us', [0, -1])
+def test_a_real_time_timer_loop_holds_its_cpu_latency_while_it_runs_and_drops_it(latency_us):
+    default = _cpu_latency_us()
+    clock = SteppedClock(100.0)
+    seen = []
+
+    def waiter(deadline_s):  # each cycle's wait: what the kernel holds meanwhile
+        seen.append(_cpu_latency_us())
+        clock.wait_until(deadline_s)
+
+    rig = LoopRig(loop={'mode': 'timer', 'boot_cycles': 0, 'cpu_latency_us': latency_us},
+                  clock=clock, waiter=waiter)
+    try:
+        # A thread of its own: SCHED_FIFO is per thread, and pytest's stays as it is.
+        thread = threading.Thread(target=rig.loop.run, args=(5,))
+        thread.start()
+        thread.join()
+        status = rig.loop.realtime_status
+    finally:
+        rig.close()
+        # The loop locked this process's memory (mlockall): not for the rest of pytest.
+        ctypes.CDLL(None).munlockall()
+    assert len(seen) == 5 and rig.loop.stats.cycles == 5
+    assert status.startswith(('SCHED_FIFO 80, ', 'SCHED_FIFO refused ('))
+    if latency_us < 0:
+        assert 'CPU' not in status and seen == [default] * 5
+    elif status.endswith('CPU wake-up latency held at 0 us'):
+        assert seen == [0] * 5
+    else:  # where the OS refuses it (not root), the loop says so and runs on
+        assert 'CPU latency request refused (' in status and seen == [default] * 5
+    assert _cpu_latency_us() == default
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER

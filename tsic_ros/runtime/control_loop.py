@@ -11,6 +11,7 @@ the statistics the node reports on /diagnostics.
 """
 
 import collections
+import contextlib
 import dataclasses
 import math
 import threading
@@ -98,6 +99,12 @@ class LoopConfig:
     realtime: bool = True
     priority: int = ranged(80, 1, 99)
     cpu: int = ranged(-1, -1, 1023)
+    # Timer mode with `realtime`: while the loop runs, idle CPUs wake within this many µs
+    # (realtime.CpuLatencyRequest; 0: they poll rather than halt, what takes a VM's wake-up
+    # latency off every SYNC and reply). -1: no request.
+    cpu_latency_us: int = ranged(0, -1, 1000000, 'timer mode with realtime: hold the '
+                                 "CPUs' wake-up from idle within this many µs while the "
+                                 'loop runs (PM QoS; -1: no request)')
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -107,6 +114,14 @@ class LoopConfig:
     @property
     def period_s(self):
         return 1.0 / self.rate_hz
+
+    def realtime_settings(self):
+        """What a timer loop of this config holds while it runs: a context manager that
+        yields its one-line report (:func:`realtime.loop_thread`, or nothing without
+        `realtime`)."""
+        if not self.realtime:
+            return contextlib.nullcontext('not applied (realtime: false)')
+        return realtime.loop_thread(self.priority, self.cpu, self.cpu_latency_us)
 
     @property
     def timeout_s(self):
@@ -377,16 +392,18 @@ class ControlLoop:
         """Run cycles until :meth:`stop` (or `cycles` of them), in the calling thread.
 
         `timer`: cycle k at deadline start + k·period (real-time settings applied first,
-        lateness recorded, lost cycles skipped, `loop.max_overrun_cycles` overruns in a
-        row a fault); `free_run`: back to back. An exception in a cycle faults the loop
-        (zero torque, drive disabled) and ends it.
+        `loop.cpu_latency_us` held while it runs, lateness recorded, lost cycles skipped,
+        `loop.max_overrun_cycles` overruns in a row a fault); `free_run`: back to back. An
+        exception in a cycle faults the loop (zero torque, drive disabled) and ends it.
         """
+        timer = self.config.mode == 'timer'
+        settings = self.config.realtime_settings() if timer else contextlib.nullcontext(
+            'not applied (free_run has no deadlines)')
+        with settings as self.realtime_status:
+            self._run(cycles, timer)
+
+    def _run(self, cycles, timer):
         cfg = self.config
-        timer = cfg.mode == 'timer'
-        if cfg.realtime and timer:
-            self.realtime_status = realtime.apply(cfg.priority, cfg.cpu)
-        elif not timer:
-            self.realtime_status = 'not applied (free_run has no deadlines)'
         stats, stop = self.stats, self._stop
         if self._booting is None:  # once a loop: a run() after the boot goes on from it
             self._booting = timer and cfg.boot_cycles > 0

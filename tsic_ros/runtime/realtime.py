@@ -1,15 +1,19 @@
-"""Real-time practice where the OS allows it: SCHED_FIFO, memory lock, CPU affinity.
+"""Real-time practice where the OS allows it: SCHED_FIFO, memory lock, CPU affinity, and
+the CPUs' wake-up latency held low (:class:`CpuLatencyRequest`).
 
 Each step is tried on its own; what failed is reported, never raised, so the loop runs
 the same on a laptop, a shared VM and a PREEMPT_RT rig.
 """
 
+import contextlib
 import ctypes
 import ctypes.util
 import gc
 import os
+import struct
 
-__all__ = ['EXECUTOR_BELOW', 'apply', 'executor', 'fifo', 'freeze_heap', 'time_shared']
+__all__ = ['CPU_LATENCY_DEVICE', 'EXECUTOR_BELOW', 'CpuLatencyRequest', 'apply', 'executor',
+           'fifo', 'freeze_heap', 'loop_thread', 'time_shared']
 
 # The controller's executor (the thread that spins it: parameter services, timers,
 # /diagnostics) runs this far below its real-time loop. In real time every thread of the
@@ -21,6 +25,10 @@ __all__ = ['EXECUTOR_BELOW', 'apply', 'executor', 'fifo', 'freeze_heap', 'time_s
 # and the controller latched `drive silent`; with it SCHED_FIFO, twice 4-5 ms and no
 # fault. (The drive now has a process of its own: runtime.drive_process.)
 EXECUTOR_BELOW = 40
+
+# The kernel's PM QoS request for every CPU (Documentation/power/pm_qos_interface.rst):
+# a 32-bit wake-up latency in µs, held while the file is open.
+CPU_LATENCY_DEVICE = '/dev/cpu_dma_latency'
 
 _MCL_CURRENT = 1
 _MCL_FUTURE = 2
@@ -82,3 +90,71 @@ def apply(priority, cpu=-1):
         except OSError as exc:
             report.append(f'affinity refused ({exc.strerror})')
     return ', '.join(report)
+
+
+class CpuLatencyRequest:
+    """Hold every CPU's wake-up from idle within `latency_us` µs while open, as cyclictest
+    does: the kernel's PM QoS request (:data:`CPU_LATENCY_DEVICE`), dropped when the file
+    is closed (:meth:`close`, idempotent; also at the process's exit).
+
+    With 0 an idle CPU polls instead of halting. In a VM a halted virtual CPU is woken by
+    the hypervisor, which is slow: measured on this project's 2-core KVM guest (cpuidle
+    `haltpoll`), 30 s of a SCHED_FIFO sleep of 0.7 ms woke late by p50 59 → 38 µs and p99
+    181 → 78 µs with the request, and the bare udp_multicast echo's round trip went from
+    p50 240-255 µs to 112-167 µs (p99 375-709 → 226-242 µs). The cost: an idle CPU keeps
+    running (power; on a shared host, a core of the host per CPU).
+
+    Opening never raises: :attr:`status` says what it got, one line.
+
+    :param latency_us: the latency to hold, µs (≥ 0)
+    :param path: the PM QoS device (a test may point it elsewhere)
+    """
+
+    def __init__(self, latency_us=0, path=CPU_LATENCY_DEVICE):
+        self.latency_us = int(latency_us)
+        self._fd = None
+        try:
+            fd = os.open(path, os.O_WRONLY)
+        except OSError as exc:
+            self.status = f'CPU latency request refused ({exc.strerror}: {path})'
+            return
+        try:
+            os.write(fd, struct.pack('=i', self.latency_us))
+        except OSError as exc:
+            os.close(fd)
+            self.status = f'CPU latency request refused ({exc.strerror}: {path})'
+            return
+        self._fd = fd
+        self.status = f'CPU wake-up latency held at {self.latency_us} us'
+
+    @property
+    def held(self):
+        """True while the request is in force."""
+        return self._fd is not None
+
+    def close(self):
+        """Drop the request (nothing happens a second time)."""
+        fd, self._fd = self._fd, None
+        if fd is not None:
+            os.close(fd)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+@contextlib.contextmanager
+def loop_thread(priority, cpu=-1, cpu_latency_us=-1):
+    """A real-time loop's settings for the block: :func:`apply` to the calling thread and,
+    with `cpu_latency_us` ≥ 0, a :class:`CpuLatencyRequest` held until the block ends.
+
+    :yields: the one-line report of both
+    """
+    status = apply(priority, cpu)
+    if cpu_latency_us < 0:
+        yield status
+        return
+    with CpuLatencyRequest(cpu_latency_us) as latency:
+        yield f'{status}, {latency.status}'

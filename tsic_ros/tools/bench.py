@@ -449,6 +449,25 @@ def _num(value, digits=3):
     return f'{value:.{digits}g}'
 
 
+def _as_long_as_a_fault(echo):
+    """' >= loop.max_missed_cycles N' when the bare echo went as many periods without a
+    reply as latch `drive silent` in the controller (the host stalled that long), else ''."""
+    from tsic_ros.runtime.control_loop import LoopConfig
+
+    limit = LoopConfig().max_missed_cycles
+    return f' >= loop.max_missed_cycles {limit}' if echo['longest_miss_streak'] >= limit \
+        else ''
+
+
+def _exit_note(rig):
+    """', tsic-rig exit N (how it ended)' for a rig that did not exit 0 (which fails the
+    target), else ''."""
+    if rig['exit_code'] == 0:
+        return ''
+    how = rig.get('how_it_ended')
+    return f', tsic-rig exit {rig["exit_code"]}' + (f' ({how})' if how else '')
+
+
 def _verdict(entry):
     return {True: 'PASS', False: 'FAIL', None: '-'}[entry['pass']]
 
@@ -486,9 +505,10 @@ def table(result):
             f'  rig as processes, {r["rate_hz"]:g} Hz timer, {r["duration_s"]:g} s: missed '
             f'{r["missed"]}/{r["cycles"] - r["boot_cycles"]} (longest run '
             f'{r["longest_missed_run"]}, steal {_num(r.get("steal_pct"))} %), fault: '
-            f'{r["fault"] or "none"}; bare echo {e["missed"]}/{e["sent"]} (longest run '
-            f'{e["longest_miss_streak"]}, steal {_num(e.get("steal_pct"))} %, round trip '
-            f'p50 {_num(e["rtt_p50_us"])} us, p99 {_num(e["rtt_p99_us"])} us)   '
+            f'{r["fault"] or "none"}{_exit_note(r)}; bare echo {e["missed"]}/{e["sent"]} '
+            f'(longest run {e["longest_miss_streak"]}{_as_long_as_a_fault(e)}, steal '
+            f'{_num(e.get("steal_pct"))} %, round trip p50 {_num(e["rtt_p50_us"])} us, p99 '
+            f'{_num(e["rtt_p99_us"])} us)   '
             f'{_verdict(tg["rig_timer"])}')
     lines.extend(_ros_lines(result.get('details') or {}))
     lines.append('')

@@ -6,7 +6,8 @@ bare python-can echo between two processes measured in the same run (issue 11 it
    interface-local group and a port of its own (SPEC §9); a child process answers each
    one; a reply that is not back within 0.6 period (the controller's reply timeout) is a
    miss. Both run SCHED_FIFO where the OS allows it (80 and 70, as the controller's loop
-   and the plant's bus thread), nothing else: no ROS, no codec, no plant.
+   and the plant's bus thread), and the CPUs' wake-up latency is held as the controller's
+   loop holds it (`loop.cpu_latency_us`), nothing else: no ROS, no codec, no plant.
 2. The rig: `tsic-rig --duration S --rate R` (plant, recorder and controller as three
    processes on udp_multicast, the controller in timer mode), its `controller at the
    end:` line read back: the loop's missed replies (`missed_feedback`, cycles it ran
@@ -28,7 +29,8 @@ import tempfile
 import threading
 import time
 
-__all__ = ['EchoResult', 'RigRun', 'RigTimer', 'measure', 'run_echo', 'run_rig']
+__all__ = ['EchoResult', 'RigRun', 'RigTimer', 'how_it_ended', 'measure', 'run_echo',
+           'run_rig']
 
 ECHO_ID = 0x7E0
 REPLY_ID = 0x7E1
@@ -36,6 +38,7 @@ REPLY_TIMEOUT_PERIODS = 0.6
 ECHO_PRIORITY = 80
 SERVER_PRIORITY = 70
 _SUMMARY = re.compile(r'controller at the end: (.*); fault: (.*)$', re.MULTILINE)
+_ENDED = re.compile(r'^tsic-rig: (failed|stopped): (.*)$', re.MULTILINE)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,6 +76,9 @@ class RigRun:
     exit_code: int
     steal_pct: float = None
     """The hypervisor's share of all CPUs' time over the rig's run, % (None: unknown)."""
+    how_it_ended: str = ''
+    """tsic-rig's own account when it did not exit 0: its `failed:` line, else its
+    `stopped:` line (each process's exit)."""
 
     @property
     def miss_fraction(self):
@@ -121,6 +127,17 @@ def _fifo(priority):
     from tsic_ros.runtime import realtime
 
     return realtime.fifo(priority)
+
+
+def _cpu_latency():
+    """The CPU latency request the controller's loop holds by default (a context)."""
+    import contextlib
+
+    from tsic_ros.runtime.control_loop import LoopConfig
+    from tsic_ros.runtime.realtime import CpuLatencyRequest
+
+    latency_us = LoopConfig().cpu_latency_us
+    return CpuLatencyRequest(latency_us) if latency_us >= 0 else contextlib.nullcontext()
 
 
 def _bus(group, port):
@@ -180,8 +197,9 @@ def run_echo(rate_hz, duration_s):
         cpu = host_cpu()
         worker = threading.Thread(target=lambda: out.append(
             _echo_cycles(bus, Pacer(period), cycles, timeout)))
-        worker.start()
-        worker.join()
+        with _cpu_latency():
+            worker.start()
+            worker.join()
         steal = _steal_pct(cpu)
         rtts, missed, longest = out[0]
     finally:
@@ -252,7 +270,15 @@ def run_rig(rate_hz, duration_s, env=None):
     return RigRun(rate_hz, duration_s, int(values.get('cycles', 0)),
                   int(values.get('boot_cycles', 0)), int(values.get('missed_feedback', 0)),
                   int(values.get('longest_missed_run', 0)), fault,
-                  float(values.get('lateness_p99_us', 'nan')), proc.returncode, steal)
+                  float(values.get('lateness_p99_us', 'nan')), proc.returncode, steal,
+                  '' if proc.returncode == 0 else how_it_ended(proc.stdout + proc.stderr))
+
+
+def how_it_ended(output):
+    """tsic-rig's account of its end in `output`: its `failed:` line (the process that
+    failed) if it printed one, else its `stopped:` line, '' for neither."""
+    ended = dict(_ENDED.findall(output))
+    return ended.get('failed') or ended.get('stopped', '')
 
 
 def measure(rate_hz=1000.0, echo_s=60.0, rig_s=60.0, env=None):

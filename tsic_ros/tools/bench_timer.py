@@ -22,10 +22,10 @@ rule: sleep to `SPIN_MARGIN_S` before the deadline, spin, skip lost cycles):
   thread, right after each SYNC and each command, so its plant step (one period, 10
   sub-steps) is inside the cycle.
 
-Both run in one thread with the control loop's real-time settings (`realtime.apply`:
-SCHED_FIFO, mlockall, where the OS allows), as the node's loop thread does; the publisher
-thread runs SCHED_FIFO below the loop (`sample_publisher.publisher_priority`), as in the
-node.
+Both run in one thread with the control loop's real-time settings
+(`LoopConfig.realtime_settings`: SCHED_FIFO, mlockall, the CPU latency request, where the
+OS allows), as the node's loop thread does; the publisher thread runs SCHED_FIFO below
+the loop (`sample_publisher.publisher_priority`), as in the node.
 
 Loop busy time
 --------------
@@ -99,6 +99,18 @@ class _Record:
         return {'p50_us': percentile(late, 0.5) * 1e6, 'p99_us': percentile(late, 0.99) * 1e6,
                 'p999_us': percentile(late, 0.999) * 1e6, 'missed': self.missed,
                 'cycles': len(late)}
+
+
+def _loop_settings(realtime_on):
+    """The node's loop thread's real-time settings (its defaults) for the block, or none
+    (--no-realtime): a context manager that yields the one-line report."""
+    import contextlib
+
+    from tsic_ros.runtime.control_loop import LoopConfig
+
+    if not realtime_on:
+        return contextlib.nullcontext('not applied (--no-realtime)')
+    return LoopConfig().realtime_settings()
 
 
 def _block(rig, seconds, record, real):
@@ -191,7 +203,6 @@ def timer_figures(rates, duration_s, block_s, warmup_s, realtime_on=True, profil
     import rclpy
 
     from tsic_ros.nodes.sample_publisher import SamplePublisher, publisher_priority
-    from tsic_ros.runtime import realtime
     from tsic_ros.runtime.control_loop import LoopConfig
     from tsic_ros.runtime.pacing import SPIN_MARGIN_S
 
@@ -208,18 +219,16 @@ def timer_figures(rates, duration_s, block_s, warmup_s, realtime_on=True, profil
 
     def body():
         try:
-            cfg = LoopConfig()
-            box['realtime'] = realtime.apply(cfg.priority, cfg.cpu) if realtime_on \
-                else 'not applied (--no-realtime)'
-            for rate in rates:
-                rig = TimerRig(rate, samples)
-                before = samples.diagnostics()
-                try:
-                    floor, real, blocks = _alternate(rig, duration_s, block_s, warmup_s)
-                finally:
-                    rig.close()
-                samples.flush(5.0)
-                box[rate] = (floor, real, blocks, rig, before, samples.diagnostics())
+            with _loop_settings(realtime_on) as box['realtime']:
+                for rate in rates:
+                    rig = TimerRig(rate, samples)
+                    before = samples.diagnostics()
+                    try:
+                        floor, real, blocks = _alternate(rig, duration_s, block_s, warmup_s)
+                    finally:
+                        rig.close()
+                    samples.flush(5.0)
+                    box[rate] = (floor, real, blocks, rig, before, samples.diagnostics())
         except BaseException as exc:  # noqa: BLE001 - re-raised in the caller's thread
             box['error'] = exc
 
@@ -511,7 +520,6 @@ def loop_busy_figures(rates=(1000, 2000), duration_s=10.0, realtime_on=True, dom
 
     from tsic_ros import topics
     from tsic_ros.nodes import publisher_thread, sample_publisher
-    from tsic_ros.runtime import realtime
     from tsic_ros.runtime.control_loop import LoopConfig
 
     cfg = LoopConfig()
@@ -554,10 +562,9 @@ def loop_busy_figures(rates=(1000, 2000), duration_s=10.0, realtime_on=True, dom
 
             def body():
                 try:
-                    box['realtime'] = realtime.apply(cfg.priority, cfg.cpu) if realtime_on \
-                        else 'not applied (--no-realtime)'
-                    _busy_run(rig, warmup_s, duration_s, min(2000, int(rate)),
-                              profile_cycles if index == 0 else 0, box)
+                    with _loop_settings(realtime_on) as box['realtime']:
+                        _busy_run(rig, warmup_s, duration_s, min(2000, int(rate)),
+                                  profile_cycles if index == 0 else 0, box)
                 except BaseException as exc:  # noqa: BLE001 - re-raised below
                     box['error'] = exc
 
