@@ -28,11 +28,11 @@ same). `--free-run` runs it in lockstep (`free_run`) with `use_sim_time` on all 
 plant publishes `/clock`), as fast as the host allows. In timer mode the controller
 latches `drive silent` when `loop.max_missed_cycles` (10) replies in a row miss its reply
 timeout (0.6 period). Between Python processes over udp_multicast on this project's
-2-core VM, with the plant's drive in a process of its own, a 60 s run at 1 kHz that ends
-without a fault misses 0.01-0.07 % of the replies, at or below a bare python-can echo's
-in the same run; but about half the 60 s runs latched `drive silent` after a stall of the
-host of 10-18 ms, which the bare echo saw too (README, `rig_timer`); `--free-run` runs
-reliably there.
+2-core VM (the drive in a process of its own, the CPUs' wake-up latency held at 0:
+`loop.cpu_latency_us`), 60 s at 1 kHz miss 0.03-0.3 % of the replies, about what a bare
+python-can echo misses, mostly in runs of 5-6 when the hypervisor takes a CPU for ~5 ms;
+2 of 16 bench runs latched `drive silent` when such stalls came back to back (README,
+`rig_timer`). `--free-run` runs reliably there.
 
 Ctrl-C (SIGINT), SIGTERM or SIGHUP stop all three: the controller first (zero torque,
 drive disabled), then the recorder (it writes what it still holds and closes the bag:
