@@ -101,3 +101,5 @@ def test_without_a_cpu_latency_the_loop_threads_settings_request_none():
 
     status, during = in_a_thread(body)
     assert 'CPU' not in status and during == default
+    with realtime.cpu_latency(-1) as nothing:
+        assert nothing is None and read_latency_us() == default

@@ -12,8 +12,8 @@ import gc
 import os
 import struct
 
-__all__ = ['CPU_LATENCY_DEVICE', 'EXECUTOR_BELOW', 'CpuLatencyRequest', 'apply', 'executor',
-           'fifo', 'freeze_heap', 'loop_thread', 'time_shared']
+__all__ = ['CPU_LATENCY_DEVICE', 'EXECUTOR_BELOW', 'CpuLatencyRequest', 'apply', 'cpu_latency',
+           'executor', 'fifo', 'freeze_heap', 'loop_thread', 'time_shared']
 
 # The controller's executor (the thread that spins it: parameter services, timers,
 # /diagnostics) runs this far below its real-time loop. In real time every thread of the
@@ -99,7 +99,7 @@ class CpuLatencyRequest:
 
     With 0 an idle CPU polls instead of halting. In a VM a halted virtual CPU is woken by
     the hypervisor, which is slow: measured on this project's 2-core KVM guest (cpuidle
-    `haltpoll`), 30 s of a SCHED_FIFO sleep of 0.7 ms woke late by p50 59 → 38 µs and p99
+    `haltpoll`), 3 000 SCHED_FIFO sleeps of 0.7 ms woke late by p50 59 → 38 µs and p99
     181 → 78 µs with the request, and the bare udp_multicast echo's round trip went from
     p50 240-255 µs to 112-167 µs (p99 375-709 → 226-242 µs). The cost: an idle CPU keeps
     running (power; on a shared host, a core of the host per CPU).
@@ -145,16 +145,19 @@ class CpuLatencyRequest:
         self.close()
 
 
+def cpu_latency(latency_us):
+    """A :class:`CpuLatencyRequest` for `latency_us` ≥ 0; for a negative one a context
+    that requests nothing (it yields None)."""
+    return CpuLatencyRequest(latency_us) if latency_us >= 0 else contextlib.nullcontext()
+
+
 @contextlib.contextmanager
 def loop_thread(priority, cpu=-1, cpu_latency_us=-1):
-    """A real-time loop's settings for the block: :func:`apply` to the calling thread and,
-    with `cpu_latency_us` ≥ 0, a :class:`CpuLatencyRequest` held until the block ends.
+    """A real-time loop's settings for the block: :func:`apply` to the calling thread and
+    :func:`cpu_latency` (`cpu_latency_us`) held until the block ends.
 
     :yields: the one-line report of both
     """
     status = apply(priority, cpu)
-    if cpu_latency_us < 0:
-        yield status
-        return
-    with CpuLatencyRequest(cpu_latency_us) as latency:
-        yield f'{status}, {latency.status}'
+    with cpu_latency(cpu_latency_us) as latency:
+        yield status if latency is None else f'{status}, {latency.status}'

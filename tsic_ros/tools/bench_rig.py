@@ -131,13 +131,10 @@ def _fifo(priority):
 
 def _cpu_latency():
     """The CPU latency request the controller's loop holds by default (a context)."""
-    import contextlib
-
+    from tsic_ros.runtime import realtime
     from tsic_ros.runtime.control_loop import LoopConfig
-    from tsic_ros.runtime.realtime import CpuLatencyRequest
 
-    latency_us = LoopConfig().cpu_latency_us
-    return CpuLatencyRequest(latency_us) if latency_us >= 0 else contextlib.nullcontext()
+    return realtime.cpu_latency(LoopConfig().cpu_latency_us)
 
 
 def _bus(group, port):
