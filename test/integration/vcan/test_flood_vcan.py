@@ -219,6 +219,13 @@ class FloodRun:
         self.spin_until(future.done, 'the reset_fault answer')
         return future.result().success, future.result().message
 
+    def recover(self, what, timeout_s=120.0):
+        """`~/reset_fault` until it is taken, then spin until a state published after it
+        has come: states the loop published while faulted may still be on their way (a
+        slow guest), and a move timed from them would start before the reset."""
+        self.spin_until(lambda: self.reset_fault()[0], what, timeout_s=timeout_s)
+        self.spin_until(lambda: not self.states[-1]['fault'], f'a state after {what}')
+
     def close(self):
         for proc in self.procs:
             proc.send_signal(signal.SIGINT)
@@ -424,7 +431,7 @@ def test_a_flood_past_the_bus_capacity_faults_the_joint_and_it_recovers(run):
     """
     tau_max = float(controller_control()['tau_m_max_nm'])
     if run.states[-1]['fault']:  # left faulted by the test before: start from a clean loop
-        run.spin_until(lambda: run.reset_fault()[0], 'a clean start', timeout_s=120.0)
+        run.recover('a clean start')
         run.move('a move after the reset')
     without, rate = run.baseline()
     # 1 Mbit/s in loop time, in worst-case 8-byte frames: the contract's own frames (SYNC,
@@ -456,8 +463,7 @@ def test_a_flood_past_the_bus_capacity_faults_the_joint_and_it_recovers(run):
         detected = next(i for i, s in enumerate(flooded) if s['fault'])
         after_detection = flooded[detected:]
         # The flood is over: the reset is refused while the drive is still silent.
-        run.spin_until(lambda: run.reset_fault()[0], 'the reset after the flood',
-                       timeout_s=120.0)
+        run.recover('the reset after the flood')
         recovered_diag = run.latest_diagnostics(time.monotonic())
         after = run.move('the move after the recovery')
         _, dropped_after = bus.stats()
