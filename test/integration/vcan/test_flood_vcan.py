@@ -427,7 +427,7 @@ def test_a_flood_past_the_bus_capacity_faults_the_joint_and_it_recovers(run):
     replies go missing, and the controller must fault (`drive silent` or stale; the
     drive's watchdog, which misses the torque commands, may name it first), hold the
     torque at zero while faulted, keep publishing the joint, and, once the flood is over,
-    leave the fault by `~/reset_fault` and track as before on the same bus.
+    leave the fault by `~/reset_fault` and track as before on the same vcan.
     """
     tau_max = float(controller_control()['tau_m_max_nm'])
     if run.states[-1]['fault']:  # left faulted by the test before: start from a clean loop
@@ -465,10 +465,15 @@ def test_a_flood_past_the_bus_capacity_faults_the_joint_and_it_recovers(run):
         # The flood is over: the reset is refused while the drive is still silent.
         run.recover('the reset after the flood')
         recovered_diag = run.latest_diagnostics(time.monotonic())
-        after = run.move('the move after the recovery')
         _, dropped_after = bus.stats()
     finally:
         bus.close()
+    # The move after the recovery, on the same vcan without the bucket: it passes 1 Mbit/s
+    # in loop time only at the baseline's cycles per wall second, and a guest that runs
+    # faster after the flood than during the baseline (the host less busy) would see the
+    # bucket drop the nodes' own frames (half of 1 Mbit/s in loop time), which no real bus
+    # at that load does.
+    after = run.move('the move after the recovery')
     rms = {'without': tracking(without), 'after': tracking(after)}
     peak_after_detection = peak_torque(after_detection)
     print(f'100 % flood on a bus of {capacity:.0f} frames/s (1 Mbit/s at the loop\'s '
