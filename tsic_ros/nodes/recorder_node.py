@@ -408,6 +408,12 @@ def _spin(args):
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except Exception:  # noqa: BLE001 - re-raised unless ROS was shut down under the spin
+        # A SIGINT that shuts the context down while the executor builds its wait set
+        # surfaces as rclpy's RCLError ("the given context is not valid"), not as
+        # ExternalShutdownException: seen once in CI, the bag closed, exit 1 all the same.
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.destroy_node()
