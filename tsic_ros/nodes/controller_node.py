@@ -20,10 +20,8 @@ cannot be raised beyond them while configured.
 
 import sys
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.executors import ExternalShutdownException
 from rclpy.lifecycle import Node, TransitionCallbackReturn
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -389,18 +387,7 @@ def main(args=None):
 
 
 def _spin(args):
-    ros_params.init(args)
-    node = None
-    try:
-        with ros_params.starting_node():
-            node = ControllerNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    ros_params.spin_node(ControllerNode, args)
     return 0
 
 

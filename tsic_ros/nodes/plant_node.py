@@ -20,9 +20,7 @@ live: `ros2 param set /plant inject.mode emcy` makes the drive send an EMCY and 
 import sys
 import threading
 
-import rclpy
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
@@ -298,18 +296,7 @@ def main(args=None):
 
 
 def _spin(args):
-    ros_params.init(args)
-    node = None
-    try:
-        with ros_params.starting_node():
-            node = PlantNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    ros_params.spin_node(PlantNode, args)
     return 0
 
 

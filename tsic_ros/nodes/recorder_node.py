@@ -29,7 +29,6 @@ import time
 import rclpy
 from rcl_interfaces.msg import (
     FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType)
-from rclpy.executors import ExternalShutdownException
 from rclpy.guard_condition import GuardCondition
 from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
@@ -399,28 +398,8 @@ def main(args=None):
 
 
 def _spin(args):
-    ros_params.init(args)
-    node = None
-    code = 0
-    try:
-        with ros_params.starting_node():
-            node = RecorderNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:  # noqa: BLE001 - re-raised unless ROS was shut down under the spin
-        # A SIGINT that shuts the context down while the executor builds its wait set
-        # surfaces as rclpy's RCLError ("the given context is not valid"), not as
-        # ExternalShutdownException: seen once in CI, the bag closed, exit 1 all the same.
-        if rclpy.ok():
-            raise
-    finally:
-        if node is not None:
-            node.destroy_node()
-            if node.error is not None:
-                code = 1
-        rclpy.try_shutdown()
-    return code
+    node = ros_params.spin_node(RecorderNode, args)
+    return 1 if node is not None and node.error is not None else 0
 
 
 if __name__ == '__main__':

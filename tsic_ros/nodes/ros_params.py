@@ -5,8 +5,8 @@ dataclass declares on the field (`tsic_ros.validation.ranged`); validation itsel
 dataclass's, so the node, the offline tools and the YAML files all reject the same values
 with the same message.
 
-The executables start with :func:`init` and build their node under
-:func:`starting_node`: bad start-up input (a parameter out of range or of the wrong
+The executables run their node with :func:`spin_node`: :func:`init`, then the node
+built under :func:`starting_node`: bad start-up input (a parameter out of range or of the wrong
 type, a parameter file missing or malformed, a malformed `--ros-args` rule) is then a
 :class:`~tsic_ros.exceptions.ConfigError` naming it, which `console.run_cli` turns into
 one line and exit status 2.
@@ -213,6 +213,37 @@ def starting_node():
         # rclpy's signal handler shut the context down under the node being built (a
         # launcher stopping us at once): its RCLError is no fault of the input.
         raise ExternalShutdownException() from None
+
+
+def spin_node(make_node, args=None):
+    """An executable's life: :func:`init`, its node built under :func:`starting_node`,
+    spun until a stop (Ctrl-C, SIGTERM, a shutdown), destroyed, ROS shut down.
+
+    A stop is what ends a spin once ``rclpy.ok()`` is false, whatever rclpy raised for it:
+    a SIGINT that shuts the context down while the executor builds its wait set surfaces
+    as RCLError ("the given context is not valid"), not as ExternalShutdownException (seen
+    in CI, where it made the demo's recorder exit 1).
+
+    :param make_node: builds the node (no arguments)
+    :returns: the node, destroyed (None when it was never built)
+    :raises ConfigError: bad start-up input, naming it.
+    """
+    init(args)
+    node = None
+    try:
+        with starting_node():
+            node = make_node()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception:  # noqa: BLE001 - re-raised unless ROS was shut down under the spin
+        if rclpy.ok():
+            raise
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return node
 
 
 def check_interface(interface, name='parameter can.interface'):
