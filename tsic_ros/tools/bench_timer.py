@@ -102,15 +102,11 @@ class _Record:
 
 
 def _loop_settings(realtime_on):
-    """The node's loop thread's real-time settings (its defaults) for the block, or none
-    (--no-realtime): a context manager that yields the one-line report."""
-    import contextlib
-
+    """The node's loop thread's real-time settings (its defaults, `realtime` as the bench
+    was asked) for the block: a context manager that yields the one-line report."""
     from tsic_ros.runtime.control_loop import LoopConfig
 
-    if not realtime_on:
-        return contextlib.nullcontext('not applied (--no-realtime)')
-    return LoopConfig().realtime_settings()
+    return LoopConfig(realtime=bool(realtime_on)).realtime_settings()
 
 
 def _block(rig, seconds, record, real):
