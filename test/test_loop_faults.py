@@ -72,7 +72,7 @@ def test_a_collision_fault_resets_and_the_joint_holds_then_moves(rigs):
 def test_a_lost_heartbeat_faults(rigs):
     """The drive answers every SYNC but its DRIVE_STATUS stops coming (here: only once,
     when it is enabled): after heartbeat_timeout_cycles the loop faults."""
-    rig = rigs(drive={'heartbeat_every': 1_000_000}, heartbeat_cycles=50,
+    rig = rigs(drive={'heartbeat_every': 1_000_000}, supervise_heartbeat=True,
                loop={'heartbeat_timeout_cycles': 50})
     rig.run(0.2)
     assert rig.loop.faulted and 'heartbeat lost' in rig.loop.fault_reason

@@ -328,12 +328,13 @@ class ServedLoop:
 
     def __init__(self, period_s=100e-6, mode='free_run', publish=None, node_id=1,
                  inline_drive=True):
+        from tsic_ros.hal.can_config import CanConfig
         from tsic_ros.hal.device import DeviceEndpoint
-        from tsic_ros.hal.drive import DriveLink
-        from tsic_ros.hal.encoder import Encoder, EncoderConfig
+        from tsic_ros.hal.encoder import Encoder
         from tsic_ros.hal.transport import CanTransport
         from tsic_ros.hal.virtual_drive import DriveConfig, VirtualDrive
         from tsic_ros.runtime.control_loop import ControlLoop, Follow, LoopConfig
+        from tsic_ros.runtime.sections import JointParameters
 
         channel = f'tsic_bench_{os.getpid()}_{time.monotonic_ns()}'
         self.config = config = LoopConfig(mode=mode, rate_hz=1.0 / period_s)
@@ -342,11 +343,11 @@ class ServedLoop:
         self.drive = VirtualDrive(DeviceEndpoint(self._transports[1], node_id),
                                   Actuator(pp, scenario(), period_s), DriveConfig())
         params = controller_params(period_s)
-        self.link = DriveLink(self._transports[0], node_id,
-                              max_missed_cycles=config.max_missed_cycles,
-                              expect_sensor=config.expect_sensor,
-                              on_sent=self.drive.serve_pending if inline_drive else None,
-                              max_step_counts=EncoderConfig().max_step_counts(period_s, params.n))
+        # The node's wiring of the link (sections.JointParameters), the heartbeat aside.
+        self.link = JointParameters(control=params, loop=config,
+                                    can=CanConfig(channel=channel, node_id=node_id)).drive_link(
+            self._transports[0], supervise_heartbeat=False,
+            on_sent=self.drive.serve_pending if inline_drive else None)
         self.loop = ControlLoop(self.link, JointController(params),
                                 Encoder(pp.counts_per_rev_m), Encoder(pp.counts_per_rev_l),
                                 config, publish, 0.0)

@@ -82,7 +82,7 @@ SCENARIOS = (
     FaultScenario('EMCY (overcurrent)',
                   InjectConfig(mode='emcy', emcy_code=FaultCode.OVERCURRENT)),
     FaultScenario('heartbeat lost', drive_at_inject={'heartbeat_every': 10 ** 6},
-                  rig={'heartbeat_cycles': 150, 'loop': {'heartbeat_timeout_cycles': 150}}),
+                  rig={'supervise_heartbeat': True, 'loop': {'heartbeat_timeout_cycles': 150}}),
     FaultScenario('encoder slip', InjectConfig(mode='encoder_slip', slip_counts=200),
                   recovers=False),
     FaultScenario('collision (reaction fault)', rig={

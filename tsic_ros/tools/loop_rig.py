@@ -15,12 +15,12 @@ from tsic_ros.control.joint_controller import JointController
 from tsic_ros.control.params import ControllerParams
 from tsic_ros.hal.can_config import CanConfig
 from tsic_ros.hal.device import DeviceEndpoint
-from tsic_ros.hal.drive import DriveLink
 from tsic_ros.hal.encoder import EncoderConfig
 from tsic_ros.hal.virtual_drive import DriveConfig, VirtualDrive
 from tsic_ros.plant.actuator import Actuator
 from tsic_ros.plant.params import PlantParams, Scenario
 from tsic_ros.runtime.control_loop import ControlLoop, Follow, LoopConfig, ResetFault
+from tsic_ros.runtime.sections import JointParameters
 
 __all__ = ['TS_S', 'LoopRig']
 
@@ -37,7 +37,9 @@ class LoopRig:
     :param collision: CollisionParams for the joint controller
     :param scenario: the plant's environment
     :param loop: LoopConfig overrides; `drive`: DriveConfig overrides; `encoder`:
-        EncoderConfig overrides; `heartbeat_cycles`: the link's heartbeat supervision
+        EncoderConfig overrides
+    :param supervise_heartbeat: the link watches DRIVE_STATUS
+        (`loop.heartbeat_timeout_cycles`), as the node's does
     :param limits: the loop's JointLimits (default: their defaults)
     :param waiter, clock: the loop's timer-mode pacing (see ControlLoop), for a test
         that runs `loop.run(cycles)` itself
@@ -47,13 +49,13 @@ class LoopRig:
     """
 
     def __init__(self, collision=None, scenario=Scenario(), loop=None, drive=None,
-                 encoder=None, heartbeat_cycles=None, limits=None, waiter=None, clock=None,
+                 encoder=None, supervise_heartbeat=False, limits=None, waiter=None, clock=None,
                  bus=None):
         self.can = bus or CanConfig(channel=f'loop-rig-{next(_channels)}')
         self.channel = self.can.channel
         self.ends = [self.can.open() for _ in range(2)]
         self.plant = Actuator(PlantParams(), scenario, TS_S)
-        self.drive = VirtualDrive(DeviceEndpoint(self.ends[1], 1), self.plant,
+        self.drive = VirtualDrive(DeviceEndpoint(self.ends[1], self.can.node_id), self.plant,
                                   DriveConfig(**(drive or {})))
         # In this process a reply is there at once: a short wait keeps a silent drive's
         # cycles short.
@@ -61,10 +63,11 @@ class LoopRig:
                                'reply_timeout_s': 0.01, **(loop or {})})
         encoders = EncoderConfig(**(encoder or {}))
         params = ControllerParams(ts_s=TS_S)
-        self.link = DriveLink(self.ends[0], 1, on_sent=lambda: self.drive.serve_one(0.01),
-                              max_missed_cycles=config.max_missed_cycles,
-                              max_status_age_cycles=heartbeat_cycles,
-                              max_step_counts=encoders.max_step_counts(TS_S, params.n))
+        # The node's wiring of the link (sections.JointParameters), its drive in-process.
+        self.link = JointParameters(control=params, loop=config, can=self.can,
+                                    encoder=encoders).drive_link(
+            self.ends[0], supervise_heartbeat=supervise_heartbeat,
+            on_sent=lambda: self.drive.serve_one(0.01))
         self.samples = []
         self.logs = []
         self.loop = ControlLoop(self.link, JointController(params, collision),
