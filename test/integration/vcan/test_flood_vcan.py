@@ -16,28 +16,19 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 
 import numpy as np
 import pytest
-import rclpy
 import yaml
 from diagnostic_msgs.msg import DiagnosticArray
-from rcl_interfaces.srv import ListParameters
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.qos import QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from tsic_ros.tools.flood import frame_bits
 
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(
-    os.path.abspath(__file__)))))
-BIN = os.path.dirname(sys.executable)
-CHANNEL = os.environ.get('TSIC_VCAN_CHANNEL', 'vcan0')
-TIMEOUT_S = float(os.environ.get('TSIC_VCAN_TIMEOUT_S', '600'))
+from nodes_over_vcan import BIN, CHANNEL, KEEP_ALL, ROOT, NodesOverVcan
+
 NODE_ID = 1
 # Out to MOVE_RAD and back, each leg a quintic of LEG_S (loop time, s): peak 1.9 rad/s.
 # Short: the guest's loop runs 20-40 cycles per wall second, slower under a flood.
@@ -63,63 +54,30 @@ def controller_control():
         return yaml.safe_load(stream)['controller']['ros__parameters']['control']
 
 
-def ros_args(params):
-    args = []
-    for key, value in params.items():
-        text = str(value).lower() if isinstance(value, bool) else str(value)
-        args += ['-p', f'{key}:={text}']
-    return args
-
-
-def _stamp(stamp):
-    return stamp.sec + stamp.nanosec * 1e-9
-
-
-class FloodRun:
+class FloodRun(NodesOverVcan):
     """`tsic-plant`, `tsic-controller` on socketcan, a probe node here, `tsic-flood`s."""
 
     def __init__(self, domain_id):
-        self.env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id))
-        can = {'can.interface': 'socketcan', 'can.channel': CHANNEL,
-               'can.node_id': NODE_ID}
-        plant = {**can, 'publish_clock': False, 'publish_every': 1000}
+        can = {'can.node_id': NODE_ID}
         # The internals every cycle (the torque of each cycle is judged); the other topics
         # rarely: nobody here reads them, and publishing costs the guest's loop most.
         # A reply timeout far above the guest's cycle (~20 ms) but short enough that ten
         # missed replies (loop.max_missed_cycles) take seconds, not ten (1 s by default).
-        controller = {**can, 'loop.mode': 'free_run', 'loop.reply_timeout_s': 0.25,
-                      'publish.joint_states_every': 100,
-                      'publish.torque_sensor_every': 100,
-                      'publish.external_torque_every': 100}
-        self._controller_cmd = ([os.path.join(BIN, 'tsic-controller'), '--ros-args',
-                                 '--params-file',
-                                 os.path.join(ROOT, 'config', 'controller.yaml')]
-                                + ros_args(controller))
-        self.procs = [subprocess.Popen([os.path.join(BIN, 'tsic-plant'), '--ros-args']
-                                       + ros_args(plant), env=self.env, cwd=ROOT)]
-        os.environ['ROS_DOMAIN_ID'] = str(domain_id)
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node('vcan_flood_probe', context=self.context)
-        qos = QoSProfile(depth=100000, reliability=ReliabilityPolicy.RELIABLE)
-        self.states = []
+        super().__init__(domain_id, 'vcan_flood_probe',
+                         plant={**can, 'publish_clock': False, 'publish_every': 1000},
+                         controller={**can, 'loop.mode': 'free_run',
+                                     'loop.reply_timeout_s': 0.25,
+                                     'publish.joint_states_every': 100,
+                                     'publish.torque_sensor_every': 100,
+                                     'publish.external_torque_every': 100})
         # (wall s, level, message, {key: value}) of each /diagnostics of the controller.
         self.diagnostics = []
-        self.node.create_subscription(JointState, '/tsic/controller_state',
-                                      self._on_state, qos)
-        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, qos)
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag,
+                                      KEEP_ALL)
         self.traj_pub = self.node.create_publisher(
             JointTrajectory, '/controller/joint_trajectory', 10)
         self.reset_client = self.node.create_client(Trigger, '/controller/reset_fault')
-        self.plant_params = self.node.create_client(ListParameters, '/plant/list_parameters')
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
         self._baseline = None
-
-    def _on_state(self, msg):
-        values = dict(zip(msg.name, msg.position))
-        values['t'] = _stamp(msg.header.stamp)
-        self.states.append(values)
 
     def _on_diag(self, msg):
         for status in msg.status:
@@ -130,26 +88,8 @@ class FloodRun:
                                          {kv.key: kv.value for kv in status.values}))
 
     def start_controller(self):
-        self.spin_until(self.plant_params.service_is_ready, 'the plant to come up')
-        self.procs.append(subprocess.Popen(self._controller_cmd, env=self.env, cwd=ROOT))
+        super().start_controller()
         self.spin_until(lambda: len(self.states) > 5, 'the controller to run')
-
-    def spin_until(self, condition, what, timeout_s=TIMEOUT_S):
-        deadline = time.monotonic() + timeout_s
-        report = time.monotonic() + 30.0
-        while not condition():
-            if time.monotonic() > report:
-                print(f'  ... waiting for {what}: loop time {self.now():.3f} s, '
-                      f'{len(self.states)} states', flush=True)
-                report += 30.0
-            for proc in self.procs:
-                assert proc.poll() is None, f'{proc.args[0]} exited with {proc.returncode}'
-            assert time.monotonic() < deadline, f'timed out waiting for {what}'
-            self.executor.spin_once(timeout_sec=0.05)
-
-    def now(self):
-        """Loop time of the newest controller state, s."""
-        return self.states[-1]['t'] if self.states else -1.0
 
     def latest_diagnostics(self, after_s):
         """The first /diagnostics of the controller received after wall time `after_s`."""
@@ -225,18 +165,6 @@ class FloodRun:
         slow guest), and a move timed from them would start before the reset."""
         self.spin_until(lambda: self.reset_fault()[0], what, timeout_s=timeout_s)
         self.spin_until(lambda: not self.states[-1]['fault'], f'a state after {what}')
-
-    def close(self):
-        for proc in self.procs:
-            proc.send_signal(signal.SIGINT)
-        for proc in self.procs:
-            try:
-                proc.wait(60)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-
 
 def tracking(states):
     """(RMSE, largest |error|) of θcmd − θl over `states`, rad."""

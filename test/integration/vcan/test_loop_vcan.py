@@ -17,21 +17,13 @@ spans three periods, so the reference is the same sequence, not one approach.
 """
 
 import os
-import signal
-import subprocess
-import sys
-import time
 
 import numpy as np
 import pytest
-import rclpy
 import yaml
 from geometry_msgs.msg import WrenchStamped
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
-from rclpy.qos import QoSProfile, ReliabilityPolicy
-from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from tsic_ros.sim.simulate import simulate
@@ -42,12 +34,8 @@ from tsic_ros.nodes.messages import time_msg
 from tsic_ros.plant.params import PlantParams, Scenario
 from tsic_ros.validation import build_dataclass
 
-ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(
-    os.path.abspath(__file__)))))
-BIN = os.path.dirname(sys.executable)
-CHANNEL = os.environ.get('TSIC_VCAN_CHANNEL', 'vcan0')
-# The guest runs Python ~17x slower than the host: generous, condition-based waits.
-TIMEOUT_S = float(os.environ.get('TSIC_VCAN_TIMEOUT_S', '600'))
+from nodes_over_vcan import CHANNEL, KEEP_ALL, ROOT, NodesOverVcan, stamp_s
+
 WALL_RAD = 1.6
 TS_S = 1e-3
 # A command is published at least this much loop time before it starts (the guest's loop
@@ -55,76 +43,27 @@ TS_S = 1e-3
 LEAD_S = 0.3
 
 
-def ros_args(params):
-    args = []
-    for key, value in params.items():
-        text = str(value).lower() if isinstance(value, bool) else str(value)
-        args += ['-p', f'{key}:={text}']
-    return args
-
-
-class LoopRun:
+class LoopRun(NodesOverVcan):
     """`tsic-plant` and `tsic-controller` on socketcan, and a probe node in this process."""
 
     def __init__(self, domain_id):
-        env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id))
-        can = {'can.interface': 'socketcan', 'can.channel': CHANNEL}
         # The wall is there from the start; the tracking test stays well short of it.
-        plant = {**can, 'publish_clock': False, 'publish_every': 1000,
-                 'scenario.wall': True, 'scenario.wall_angle_rad': WALL_RAD}
-        controller = {**can, 'loop.mode': 'free_run'}
-        self.env = env
-        self._controller_cmd = ([os.path.join(BIN, 'tsic-controller'), '--ros-args',
-                                 '--params-file',
-                                 os.path.join(ROOT, 'config', 'controller.yaml')]
-                                + ros_args(controller))
-        # The plant first: a controller that finds no drive faults after
-        # loop.max_missed_cycles, and starting a process in the guest takes many seconds.
-        self.procs = [subprocess.Popen([os.path.join(BIN, 'tsic-plant'), '--ros-args']
-                                       + ros_args(plant), env=env, cwd=ROOT)]
-        os.environ['ROS_DOMAIN_ID'] = str(domain_id)
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context)
-        self.node = rclpy.create_node('vcan_probe', context=self.context)
-        qos = QoSProfile(depth=100000, reliability=ReliabilityPolicy.RELIABLE)
-        self.states, self.sensor = [], []
+        super().__init__(domain_id, 'vcan_probe',
+                         plant={'publish_clock': False, 'publish_every': 1000,
+                                'scenario.wall': True, 'scenario.wall_angle_rad': WALL_RAD},
+                         controller={'loop.mode': 'free_run'})
+        self.sensor = []
         # What was commanded: (start loop time, points) and (issued, done, on) of each ATE
         # switch; loop times in s.
         self.sent, self.switches = [], []
-        self.node.create_subscription(JointState, '/tsic/controller_state',
-                                      lambda m: self.states.append(_labelled(m)), qos)
         self.node.create_subscription(
             WrenchStamped, '/tsic/torque_sensor',
-            lambda m: self.sensor.append((_stamp(m.header.stamp), m.wrench.torque.z)), qos)
+            lambda m: self.sensor.append((stamp_s(m.header.stamp), m.wrench.torque.z)),
+            KEEP_ALL)
         self.traj_pub = self.node.create_publisher(
             JointTrajectory, '/controller/joint_trajectory', 10)
         self.params = {name: AsyncParameterClient(self.node, name)
                        for name in ('controller', 'plant')}
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-
-    def start_controller(self):
-        client = self.params['plant']
-        self.spin_until(client.services_are_ready, 'the plant to come up')
-        self.procs.append(subprocess.Popen(self._controller_cmd, env=self.env, cwd=ROOT))
-
-    def spin_until(self, condition, what):
-        deadline = time.monotonic() + TIMEOUT_S
-        report = time.monotonic() + 30.0
-        while not condition():
-            if time.monotonic() > report:
-                # The guest is slow: say where the run is, so a long wait is visibly alive.
-                print(f'  ... waiting for {what}: loop time {self.now():.3f} s, '
-                      f'{len(self.states)} states', flush=True)
-                report += 30.0
-            for proc in self.procs:
-                assert proc.poll() is None, f'{proc.args[0]} exited with {proc.returncode}'
-            assert time.monotonic() < deadline, f'timed out waiting for {what}'
-            self.executor.spin_once(timeout_sec=0.05)
-
-    def now(self):
-        """Loop time of the newest controller state, s."""
-        return self.states[-1]['t'] if self.states else -1.0
 
     def run_for(self, duration_s, what):
         end = self.now() + duration_s
@@ -158,28 +97,6 @@ class LoopRun:
         issued = self.now()
         self.set('controller', control__ate_compensation=on, control__ate_in_impedance=on)
         self.switches.append((issued, self.now(), on))
-
-    def close(self):
-        for proc in self.procs:
-            proc.send_signal(signal.SIGINT)
-        for proc in self.procs:
-            try:
-                proc.wait(60)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-
-
-def _stamp(stamp):
-    return stamp.sec + stamp.nanosec * 1e-9
-
-
-def _labelled(msg):
-    values = dict(zip(msg.name, msg.position))
-    values['t'] = _stamp(msg.header.stamp)
-    return values
-
 
 def trajectory(points):
     msg = JointTrajectory()
