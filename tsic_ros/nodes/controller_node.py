@@ -242,9 +242,17 @@ class ControllerNode(Node):
         return TransitionCallbackReturn.SUCCESS
 
     def destroy_node(self):
-        """Stop the loop and close the bus before the node's entities go."""
+        """Stop the loop and close the bus before the node's entities go; then let go of
+        the lifecycle state machine, which would keep the node alive."""
         self._release()
-        return super().destroy_node()
+        destroyed = super().destroy_node()
+        # rclpy (7.1.6) leaves its lifecycle state machine to the garbage collector, and the
+        # machine holds the rcl node: the node, and with it the DDS participant and its
+        # threads, outlived destroy_node() and the shutdown, and went at exit in the C++
+        # static destructors while those threads ran ('malloc_consolidate(): unaligned
+        # fastbin chunk detected', SIGABRT, in about 1 of 15 tsic-rig runs).
+        self._state_machine = None
+        return destroyed
 
     def _stop_loop(self):
         if self._loop is not None:
