@@ -66,8 +66,8 @@ def test_the_rig_ran_as_processes_next_to_the_bare_echo(report):
     assert 0 <= rig['longest_missed_run'] <= rig['missed']
     # Each phase's own minute of the host: its steal, from /proc/stat.
     assert 0.0 <= echo['steal_pct'] <= 100.0 and 0.0 <= rig['steal_pct'] <= 100.0
-    assert fig['met'] == (not rig['fault']
-                          and fig['rig_miss_fraction'] <= 2 * fig['echo_miss_fraction'])
+    assert 0.0 <= fig['excess_p'] <= 1.0
+    assert fig['met'] == (not rig['fault'] and fig['excess_p'] >= bench_rig.SIGNIFICANCE)
     line = next(line for line in bench.table(report).splitlines()
                 if 'rig as processes, 1000 Hz timer' in line)
     assert line.count('steal') == 2 and 'tsic-rig exit' not in line
@@ -94,6 +94,44 @@ def test_an_echo_that_went_as_long_without_a_reply_as_a_fault_says_so(report):
     line = next(line for line in bench.table(stalled).splitlines()
                 if 'rig as processes, 1000 Hz timer' in line)
     assert '(longest run 9, steal' in line
+
+
+def test_the_echo_brackets_what_runs_between_its_halves():
+    calls = []
+    began = time.monotonic()
+    echo = bench_rig.run_echo(1000.0, 0.3, between=lambda: calls.append(time.monotonic()))
+    ended = time.monotonic()
+    # 150 periods paced at absolute deadlines cannot take less than 0.15 s: a lower bound,
+    # not a speed. The first half ran before the call, the second after it.
+    assert len(calls) == 1 and calls[0] - began >= 0.14 and ended - calls[0] >= 0.14
+    assert echo.sent == 300 and 0 <= echo.missed <= 300
+    assert _positive(echo.rtt_p50_us) and 0.0 <= echo.steal_pct <= 100.0
+
+
+def _rig_timer(rig_missed, echo_missed, fault=''):
+    echo = bench_rig.EchoResult(1000.0, 60_000, echo_missed, 1, 150.0, 230.0)
+    rig = bench_rig.RigRun(1000.0, 60.0, 60_500, 500, rig_missed, 1, fault, 60.0, 0)
+    return bench_rig.RigTimer(echo, rig)
+
+
+@pytest.mark.parametrize('rig_missed, echo_missed, met', [
+    (0, 0, True), (100, 60, True),  # within twice the echo's
+    (4, 1, True), (3, 0, True),     # beyond it, but by chance about as often as not
+    (8, 0, False), (100, 20, False), (177, 40, False),  # beyond it by more than chance
+])
+def test_the_rig_is_judged_against_twice_the_echo_but_for_counting_noise(
+        rig_missed, echo_missed, met):
+    timer = _rig_timer(rig_missed, echo_missed)
+    assert timer.met is met
+    assert (timer.excess_p >= bench_rig.SIGNIFICANCE) is met
+
+
+def test_the_counting_noise_is_an_exact_binomial_tail():
+    # 3 against 0, the rig's periods 60 000 as the echo's: all three the rig's with
+    # probability (2/3)^3.
+    assert _rig_timer(3, 0).excess_p == pytest.approx((2 / 3) ** 3)
+    assert _rig_timer(0, 5).excess_p == 1.0
+    assert not _rig_timer(0, 0, fault='drive silent for 10 cycles').met
 
 
 def test_how_the_rig_ended_is_its_failed_line_else_its_stopped_line():

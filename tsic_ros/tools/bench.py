@@ -22,7 +22,8 @@ every topic, tsic-recorder subscribed), lockstep_ros_2proc_hz (`ros`: tsic-plant
 tsic-controller as two processes over udp_multicast, with tsic-recorder), demo_s
 (section `demo`: the whole tsic-demo; not run at test scale), rig_timer (section `rig`:
 tsic-rig as three processes in timer mode at 1 kHz for 60 s, its missed replies next to a
-bare python-can echo's between two processes in the same run; `bench_rig`). `targets` says
+bare python-can echo's between two processes, 30 s before and 30 s after it, and whether
+the rig's exceed twice the echo's beyond counting noise; `bench_rig`). `targets` says
 which figure meets its reference target, `profiles` where the controller, plant and loop
 time goes (cProfile), `details` how each figure was obtained (for the `ros` and `demo`
 figures the CPU time of every process and thread per cycle too, and the calibration loop
@@ -48,6 +49,7 @@ from argparse import SUPPRESS
 
 from tsic_ros.console import ArgumentParser, run_cli
 from tsic_ros.exceptions import UsageError
+from tsic_ros.tools.bench_rig import SIGNIFICANCE
 
 PROG = 'tsic-bench'
 SECTIONS = ('calibration', 'step', 'plant', 'sim', 'lockstep', 'profile', 'timer',
@@ -427,7 +429,7 @@ def targets(result):
     out['demo_s'] = _target(f'median <= {t["demo_s"]:g} s', med,
                             med is not None and med <= t['demo_s'])
     rig = result.get('rig_timer')
-    out['rig_timer'] = _target('no fault; missed <= 2 x the echo\'s (fractions)',
+    out['rig_timer'] = _target(f'no fault; missed <= 2 x echo (p >= {SIGNIFICANCE:g})',
                                None if rig is None else rig['rig_miss_fraction'],
                                rig is not None and rig['met'])
     if rig is not None:
@@ -508,8 +510,8 @@ def table(result):
             f'{r["fault"] or "none"}{_exit_note(r)}; bare echo {e["missed"]}/{e["sent"]} '
             f'(longest run {e["longest_miss_streak"]}{_as_long_as_a_fault(e)}, steal '
             f'{_num(e.get("steal_pct"))} %, round trip p50 {_num(e["rtt_p50_us"])} us, p99 '
-            f'{_num(e["rtt_p99_us"])} us)   '
-            f'{_verdict(tg["rig_timer"])}')
+            f'{_num(e["rtt_p99_us"])} us); rig / echo {_num(rig["ratio"])}x '
+            f'(p {_num(rig["excess_p"], 2)})   {_verdict(tg["rig_timer"])}')
     lines.extend(_ros_lines(result.get('details') or {}))
     lines.append('')
     timer = result.get('timer') or {}
