@@ -11,6 +11,7 @@ import threading
 
 import pytest
 from rclpy.serialization import deserialize_message, serialize_message
+from rosbags.typesys import Stores, get_typestore
 
 from tsic_ros import topics
 from tsic_ros.control.joint_controller import ControllerState
@@ -21,6 +22,7 @@ from tsic_ros.runtime.publish_config import PublishConfig
 from tsic_ros.runtime.control_loop import Sample
 from tsic_ros.validation import build_dataclass
 
+ROSBAGS = get_typestore(Stores.ROS2_JAZZY)  # an independent CDR reader
 JOIN_S = 30.0
 PERIOD_S = 1e-3
 T0_S = 1_700_000_000.25  # an epoch-sized ROS time: the cycle index must still be exact
@@ -158,7 +160,12 @@ def test_the_bytes_are_those_of_the_message_builders(node, joint):
         (raw,) = node.pubs[topic].raw
         # Equal field by field (CDR padding bytes are left unspecified by the serializer).
         assert deserialize_message(raw, type(msg)) == msg, topic
-        assert len(raw) == len(serialize_message(msg))
+        # The real length, no more: an independent reader that checks it takes the bytes
+        # (rclpy's own serialization of a JointState is up to 12 bytes too long).
+        assert len(raw) == messages.cdr_length(msg) <= len(serialize_message(msg))
+        msgtype = f'{type(msg).__module__.split(".")[0]}/msg/{type(msg).__name__}'
+        decoded = ROSBAGS.deserialize_cdr(raw, msgtype)
+        assert len(ROSBAGS.serialize_cdr(decoded, msgtype)) == len(raw), topic
 
 
 def test_threaded_publishes_every_sample_in_order_from_another_thread(node):

@@ -32,8 +32,13 @@ def test_demo_records_analyses_and_bags_open_in_rosbags(tmp_path):
         for topic in ('/tsic/torque_sensor', '/tsic/external_torque', '/joint_states',
                       '/tsic/controller_state', '/tsic/plant/ground_truth'):
             assert topics[topic][1] > 1000, topic
-        sensor = [c for c in reader.connections if c.topic == '/tsic/torque_sensor']
-        peak = max(abs(reader.deserialize(raw, conn.msgtype).wrench.torque.z)
-                   for conn, _, raw in reader.messages(connections=sensor))
+        # Every message of every topic decodes: rosbags checks each one's length (it took
+        # none of /tsic/controller_state while those carried rclpy's estimated length).
+        decoded = {}
+        for conn, _, raw in reader.messages():
+            decoded.setdefault(conn.topic, []).append(reader.deserialize(raw, conn.msgtype))
+        assert {topic: len(msgs) for topic, msgs in decoded.items()} == {
+            topic: count for topic, (_, count) in topics.items() if count}
+        peak = max(abs(msg.wrench.torque.z) for msg in decoded['/tsic/torque_sensor'])
     assert peak > 5.0  # the contact is in the bag
     assert any(p.suffix == '.png' for p in (demo_dir / 'plots').rglob('*.png'))

@@ -11,6 +11,11 @@ from sensor_msgs.msg import JointState
 
 _STAMP = struct.Struct('<iI')  # builtin_interfaces/Time right after the CDR header
 _F64 = struct.Struct('<d')
+_CDR_HEADER = 4
+_PRIMITIVE_BYTES = {
+    'boolean': 1, 'octet': 1, 'char': 1, 'int8': 1, 'uint8': 1, 'int16': 2, 'uint16': 2,
+    'int32': 4, 'uint32': 4, 'float': 4, 'int64': 8, 'uint64': 8, 'double': 8,
+}
 
 
 def stamp_parts(t_s):
@@ -72,13 +77,54 @@ def _fmt(value):
     return str(value)
 
 
+def cdr_length(msg):
+    """Bytes of `msg` in plain CDR (XCDR1), its 4-byte encapsulation header included.
+
+    rclpy's `serialize_message` (rmw_fastrtps' `rmw_serialize`) returns a buffer of the
+    *estimated* size, which counts 8-byte alignment before an empty float64 sequence that
+    the serializer does not write: JointState with empty velocity and effort comes out
+    4-12 bytes long of never-written memory, which readers that check the length
+    (rosbags: at most 3 bytes of padding) reject. A DDS publish sends the real length.
+
+    Each primitive is aligned to its size counted from the end of the header; a string is
+    its uint32 length, the bytes and a NUL; a sequence its uint32 count and then its
+    elements (nothing aligned when it is empty); a nested message its fields.
+    """
+    return _CDR_HEADER + _fields_end(msg, 0)
+
+
+def _fields_end(msg, pos):
+    for name, kind in msg.get_fields_and_field_types().items():
+        pos = _field_end(kind, getattr(msg, name), pos)
+    return pos
+
+
+def _field_end(kind, value, pos):
+    size = _PRIMITIVE_BYTES.get(kind)
+    if size is not None:
+        return pos + (-pos % size) + size
+    if kind == 'string' or kind.startswith('string<'):
+        return pos + (-pos % 4) + 4 + len(value.encode('utf-8')) + 1
+    if kind.startswith('sequence<'):
+        inner = kind[len('sequence<'):-1].split(',')[0]
+        pos += (-pos % 4) + 4
+    elif kind.endswith(']'):  # a fixed array: its elements, no count
+        inner = kind[:kind.index('[')]
+    else:
+        return _fields_end(value, pos)
+    for element in value:
+        pos = _field_end(inner, element, pos)
+    return pos
+
+
 class MessageTemplate:
     """A message serialized once (little-endian CDR) with distinct marker values in place
     of the float64 fields to fill; :meth:`render` writes a stamp and the values into it.
 
-    Each field is at its marker's first occurrence: the serializer leaves padding bytes,
-    the trailing ones included, as it found them, so an old marker may turn up again
-    further on. The offsets are then checked by rendering other values and decoding them.
+    The bytes are cut to the message's real length (:func:`cdr_length`). Each field is at
+    its marker's first occurrence: the serializer leaves padding bytes as it found them,
+    so an old marker may turn up again further on. The offsets are then checked by
+    rendering other values and decoding them.
 
     :param build: callable(stamp, values) returning the message (a builder of
         :mod:`tsic_ros.nodes.messages`)
@@ -91,7 +137,7 @@ class MessageTemplate:
     def __init__(self, build, n, base):
         markers = [base + (i + 1) / 7.0 for i in range(n)]
         msg = build(time_msg(0.0), markers)
-        data = serialize_message(msg)
+        data = serialize_message(msg)[:cdr_length(msg)]
         if data[1] != 1:
             raise RuntimeError('expected little-endian CDR')
         offsets = [data.find(_F64.pack(value)) for value in markers]
