@@ -6,9 +6,9 @@ dataclass's, so the node, the offline tools and the YAML files all reject the sa
 with the same message.
 
 The executables run their node with :func:`spin_node`: :func:`init`, then the node
-built under :func:`starting_node`: bad start-up input (a parameter out of range or of the wrong
-type, a parameter file missing or malformed, a malformed `--ros-args` rule) is then a
-:class:`~tsic_ros.exceptions.ConfigError` naming it, which `console.run_cli` turns into
+built under :func:`starting_node`. Bad start-up input (a parameter out of range or of the
+wrong type, a parameter file missing or malformed, a malformed `--ros-args` rule) is then
+a :class:`~tsic_ros.exceptions.ConfigError` naming it, which `console.run_cli` turns into
 one line and exit status 2.
 """
 

@@ -18,9 +18,10 @@ The echo brackets the rig: half of its periods run before the rig, half after (i
 end waits between), so that the echo measures the host around the rig's minute, not only
 the minute before it: the host is noisier in some minutes than in others, and a ratio to
 the minute before failed where the host changed between the two. The figure compares the
-miss fractions: the rig's should be at most twice the echo's (the issue's target), and
-the rig must end without a fault. Each records the hypervisor's steal over its own time
-(`steal_pct`).
+miss fractions: the rig's should be at most twice the echo's (the issue's target) but for
+counting noise (:attr:`RigTimer.excess_p`: a few misses a minute on each side make a
+ratio that is mostly chance), and the rig must end without a fault. Each records the
+hypervisor's steal over its own time (`steal_pct`).
 """
 
 import dataclasses
