@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from tsic_ros.tools import bench, bench_rig, bench_ros
+from tsic_ros.tools import bench, bench_io, bench_rig, bench_ros
 
 EXE = Path(sys.executable).with_name('tsic-bench')
 SPREAD_FIGURES = ('calibration_ns', 'step_us', 'plant_step_us', 'sim_rtf', 'lockstep_hz',
@@ -94,6 +94,48 @@ def test_an_echo_that_went_as_long_without_a_reply_as_a_fault_says_so(report):
     line = next(line for line in bench.table(stalled).splitlines()
                 if 'rig as processes, 1000 Hz timer' in line)
     assert '(longest run 9, steal' in line
+
+
+def test_a_run_with_stalls_says_so_on_its_line(report):
+    assert report['rig_timer']['stalls'] is None  # none unless asked
+    stalled = copy.deepcopy(report)
+    stalled['rig_timer']['stalls'] = {'stall_ms': 5.0, 'every_s': 1.0, 'echo': 59, 'rig': 61,
+                                      'longest_ms': 5.23}
+    line = next(line for line in bench.table(stalled).splitlines()
+                if 'rig as processes, 1000 Hz timer' in line)
+    assert '; far ends stalled 5 ms every 1 s (echo 59, rig 61 times, longest 5.2 ms)' in line
+
+
+def test_stalls_stop_the_echos_far_end_under_its_label():
+    with bench_rig.Stalls(5.0, every_s=0.2) as stalls:
+        echo = bench_rig.run_echo(1000.0, 1.0, stalls=stalls)
+    stalled = stalls.result()
+    assert stalled.echo >= 1 and stalled.rig == 0
+    assert stalled.longest_ms >= 5.0  # it slept 5 ms between SIGSTOP and SIGCONT
+    # A far end stopped for 5 ms cannot answer a frame sent in its first 4.4 ms: each stall
+    # costs the echo at least one reply.
+    assert echo.missed >= stalled.echo and echo.longest_miss_streak >= 1
+    with pytest.raises(ValueError, match='0.0 ms every 1.0 s: both must be > 0'):
+        bench_rig.Stalls(0.0, every_s=1.0)
+
+
+def test_descendants_are_found_by_their_command_line():
+    marker = 'tsic-test-marker-{}'.format(os.getpid())
+    # The child's own command line must not hold the marker: it builds it.
+    code = ('import subprocess, sys; p = subprocess.Popen([sys.executable, "-c", '
+            '"import sys; sys.stdin.read()", "tsic-test-" + sys.argv[1]], '
+            'stdin=subprocess.PIPE); print(p.pid, flush=True); sys.stdin.read(); '
+            'p.stdin.close(); p.wait()')
+    child = subprocess.Popen([sys.executable, '-c', code, f'marker-{os.getpid()}'],
+                             stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        grandchild = int(child.stdout.readline())
+        assert bench_rig.descendants(marker) == [grandchild]
+        assert bench_rig.descendants(marker, root=grandchild) == []
+        assert bench_rig.descendants(marker + '-not') == []
+    finally:
+        child.stdin.close()
+        child.wait(10)
 
 
 def test_the_echo_brackets_what_runs_between_its_halves():
@@ -296,8 +338,26 @@ def test_table_in_process(capsys):
 def test_bad_arguments(capsys):
     assert bench.main(['--only', 'nonsense']) == 2
     assert bench.main(['--timer-duration', '0']) == 2
+    assert bench.main(['--rig-stall-ms', '-1']) == 2
+    assert bench.main(['--rig-stall-ms', 'nan']) == 2
     err = capsys.readouterr().err
-    assert err.count('tsic-bench:') == 2
+    assert err.count('tsic-bench:') == 4 and err.count('--rig-stall-ms must be 0..500') == 2
+
+
+def _stage(target, achieved, lost=0, published=100_000):
+    return {'target_msgs_per_s': target, 'achieved_msgs_per_s': achieved,
+            'published': published, 'lost': lost}
+
+
+def test_the_recorder_is_judged_on_the_rate_it_was_offered_and_kept():
+    # stop 22's run: the 20 k stage kept all it was offered, its publisher 0.0015 % short
+    assert bench_io.lossless_rate([_stage(10_000, 9_999.9), _stage(20_000, 19_999.7),
+                                   _stage(30_000, 29_990.0, lost=1_064)]) == 20_000
+    # a publisher that fell short by more than its tolerance: what it achieved
+    assert bench_io.lossless_rate([_stage(40_000, 39_779.6)]) == 39_779.6
+    assert bench_io.lossless_rate([_stage('max', 41_234.5)]) == 41_234.5
+    assert bench_io.lossless_rate([_stage(4_000, 4_000.0, lost=1),
+                                   _stage(8_000, 8_000.0, published=0)]) == 0.0
 
 
 def test_targets_logic():

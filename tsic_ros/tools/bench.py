@@ -1,7 +1,7 @@
 """`tsic-bench`: how fast the package runs here — a benchmark, not a timed test.
 
     tsic-bench [--json] [--quick] [--only SECTIONS] [--timer-duration S]
-               [--analyze-duration S] [--workdir DIR] [--no-realtime]
+               [--analyze-duration S] [--workdir DIR] [--no-realtime] [--rig-stall-ms MS]
 
 It measures and reports; it never fails because a figure misses its target (exit 0; 1 only
 when a section could not run, 2 for bad arguments). Each figure is measured after a warm-up
@@ -23,7 +23,8 @@ tsic-controller as two processes over udp_multicast, with tsic-recorder), demo_s
 (section `demo`: the whole tsic-demo; not run at test scale), rig_timer (section `rig`:
 tsic-rig as three processes in timer mode at 1 kHz for 60 s, its missed replies next to a
 bare python-can echo's between two processes, 30 s before and 30 s after it, and whether
-the rig's exceed twice the echo's beyond counting noise; `bench_rig`). `targets` says
+the rig's exceed twice the echo's beyond counting noise; `bench_rig`; `--rig-stall-ms`
+stops both far ends that long every second, a noisy host's stalls emulated). `targets` says
 which figure meets its reference target, `profiles` where the controller, plant and loop
 time goes (cProfile), `details` how each figure was obtained (for the `ros` and `demo`
 figures the CPU time of every process and thread per cycle too, and the calibration loop
@@ -49,7 +50,7 @@ from argparse import SUPPRESS
 
 from tsic_ros.console import ArgumentParser, run_cli
 from tsic_ros.exceptions import UsageError
-from tsic_ros.tools.bench_rig import SIGNIFICANCE
+from tsic_ros.tools.bench_rig import SIGNIFICANCE, STALL_EVERY_S, STALL_MAX_MS
 
 PROG = 'tsic-bench'
 SECTIONS = ('calibration', 'step', 'plant', 'sim', 'lockstep', 'profile', 'timer',
@@ -133,6 +134,10 @@ def _parser():
                         'default: a temporary directory, removed')
     p.add_argument('--no-realtime', action='store_true',
                    help='do not apply SCHED_FIFO / mlockall to the timer thread')
+    p.add_argument('--rig-stall-ms', type=float, default=0.0, metavar='MS',
+                   help='rig: stop the far end (the echo\'s, the rig\'s drive process) for MS '
+                        f'ms every {STALL_EVERY_S:g} s, a host\'s stalls emulated (default 0: '
+                        'none)')
     return p
 
 
@@ -177,7 +182,7 @@ def _clean(value):
 # -- the run ------------------------------------------------------------------------------
 
 def run(scale, sections=SECTIONS, timer_s=None, analyze_s=None, workdir=None,
-        realtime_on=True):
+        realtime_on=True, rig_stall_ms=0.0):
     """Run the benchmark; returns the JSON-ready result dict."""
     from tsic_ros.tools import bench_core as core
 
@@ -332,7 +337,8 @@ def run(scale, sections=SECTIONS, timer_s=None, analyze_s=None, workdir=None,
     def rig():
         from tsic_ros.tools import bench_rig
         speed = host_speed()
-        measured = bench_rig.measure(RIG_RATE_HZ, scale.rig_echo_s, scale.rig_s, env)
+        measured = bench_rig.measure(RIG_RATE_HZ, scale.rig_echo_s, scale.rig_s, env,
+                                     rig_stall_ms)
         result['rig_timer'] = measured.as_dict()
         details['rig'] = {'method': bench_rig.__doc__.split('\n\n')[0].replace('\n', ' '),
                           'calibration_ns_before': speed}
@@ -461,6 +467,15 @@ def _as_long_as_a_fault(echo):
         else ''
 
 
+def _stall_note(stalls):
+    """'; far ends stalled ...' when the run emulated a host's stalls ('' when not)."""
+    if not stalls:
+        return ''
+    return (f'; far ends stalled {stalls["stall_ms"]:g} ms every {stalls["every_s"]:g} s '
+            f'(echo {stalls["echo"]}, rig {stalls["rig"]} times, longest '
+            f'{stalls["longest_ms"]:.1f} ms)')
+
+
 def _exit_note(rig):
     """', tsic-rig exit N (how it ended)' for a rig that did not exit 0 (which fails the
     target), else ''."""
@@ -511,7 +526,8 @@ def table(result):
             f'(longest run {e["longest_miss_streak"]}{_as_long_as_a_fault(e)}, steal '
             f'{_num(e.get("steal_pct"))} %, round trip p50 {_num(e["rtt_p50_us"])} us, p99 '
             f'{_num(e["rtt_p99_us"])} us); rig / echo {_num(rig["ratio"])}x '
-            f'(p {_num(rig["excess_p"], 2)})   {_verdict(tg["rig_timer"])}')
+            f'(p {_num(rig["excess_p"], 2)}){_stall_note(rig.get("stalls"))}   '
+            f'{_verdict(tg["rig_timer"])}')
     lines.extend(_ros_lines(result.get('details') or {}))
     lines.append('')
     timer = result.get('timer') or {}
@@ -619,8 +635,11 @@ def _main(argv):
                         (args.analyze_duration, '--analyze-duration')):
         if value is not None and not value > 0:
             raise UsageError(f'{what} must be > 0')
+    if not 0.0 <= args.rig_stall_ms <= STALL_MAX_MS:
+        raise UsageError(f'--rig-stall-ms must be 0..{STALL_MAX_MS:g} (ms), not '
+                         f'{args.rig_stall_ms:g}')
     result = run(SCALES[name], sections, args.timer_duration, args.analyze_duration,
-                 args.workdir, not args.no_realtime)
+                 args.workdir, not args.no_realtime, args.rig_stall_ms)
     if args.json:
         print(json.dumps(result, indent=2))
     else:

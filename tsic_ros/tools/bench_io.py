@@ -6,7 +6,8 @@ controller's four topics with the controller node's QoS (reliable, depth 1000), 
 of increasing rate paced by absolute deadlines, with a pause after each stage so that the
 recorder can catch up. Every message carries its stage in its header stamp (sec = stage + 1,
 nanosec = cycle), so that the bag, read back with `BagReader`, tells what each stage lost.
-The figure is the highest rate a stage achieved with nothing lost.
+The figure is the highest rate a stage was offered with nothing lost (its nominal rate
+where the publisher kept within 0.1 % of it, else what it achieved: :func:`lossless_rate`).
 
 Analysis: a bag of the five topics the recorder records by default at 1 kHz each (the
 controller's four + the plant's ground truth), written with `BagWriter` from serialized
@@ -32,6 +33,8 @@ from tsic_ros import topics
 PUBLISHED = (topics.JOINT_STATES, topics.TORQUE_SENSOR, topics.EXTERNAL_TORQUE,
              topics.CONTROLLER_STATE)
 T0_NS = 1_700_000_000 * 1_000_000_000
+# A stage whose publisher came this close to its nominal rate was offered that rate.
+PACING_TOLERANCE = 0.001
 _STAMP = struct.Struct('<iI')
 
 
@@ -222,7 +225,6 @@ def recorder_figures(workdir, rates, stage_s, pause_s, env, match_timeout_s=60.0
                            f'{result.get("error") or pub.stderr.decode(errors="replace")[-500:]}')
     counts, truncated = _bag_counts_by_stage(bag)
     stages = []
-    best = 0.0
     for index, stage in enumerate(result['stages']):
         recorded = counts.get(index + 1, 0)
         achieved = stage['published'] / stage['elapsed_s'] if stage['elapsed_s'] > 0 else 0.0
@@ -230,8 +232,6 @@ def recorder_figures(workdir, rates, stage_s, pause_s, env, match_timeout_s=60.0
         stages.append({'target_msgs_per_s': stage['target_msgs_per_s'] or 'max',
                        'achieved_msgs_per_s': achieved, 'published': stage['published'],
                        'recorded': recorded, 'lost': lost})
-        if lost == 0 and stage['published'] > 0:
-            best = max(best, achieved)
     recorded = sum(counts.values())
     details = {'stages': stages, 'stage_s': stage_s, 'pause_s': pause_s,
                'recorder_exit_code': usage['code'], 'recorder_cpu_s': usage['cpu_s'],
@@ -242,7 +242,28 @@ def recorder_figures(workdir, rates, stage_s, pause_s, env, match_timeout_s=60.0
                'note': 'the recorder CPU time includes its start-up and idle waits',
                'truncated_files': truncated,
                'topics': list(PUBLISHED), 'publisher_qos': 'reliable, keep last 1000'}
-    return best, details
+    return lossless_rate(stages), details
+
+
+def lossless_rate(stages):
+    """The highest rate recorded without loss, msgs/s (0.0 when every stage lost some).
+
+    A stage's nominal rate where its publisher kept within :data:`PACING_TOLERANCE` of it:
+    the recorder was offered that rate and kept all of it, and the publisher's pacing
+    falling 0.0015 % short is no shortfall of the recorder's. Its achieved rate otherwise,
+    and for the unpaced stage (`'max'`).
+
+    :param stages: as `recorder_figures` records them (`target_msgs_per_s`,
+        `achieved_msgs_per_s`, `published`, `lost`)
+    """
+    best = 0.0
+    for stage in stages:
+        if stage['lost'] or not stage['published']:
+            continue
+        nominal, achieved = stage['target_msgs_per_s'], stage['achieved_msgs_per_s']
+        paced = nominal != 'max' and achieved >= (1.0 - PACING_TOLERANCE) * nominal
+        best = max(best, nominal if paced else achieved)
+    return best
 
 
 def publisher_entry(argv):

@@ -22,19 +22,28 @@ miss fractions: the rig's should be at most twice the echo's (the issue's target
 counting noise (:attr:`RigTimer.excess_p`: a few misses a minute on each side make a
 ratio that is mostly chance), and the rig must end without a fault. Each records the
 hypervisor's steal over its own time (`steal_pct`).
+
+A quiet host shows little of a noisy one's tail, and a hypervisor's stalls cannot be
+ordered: `stall_ms` emulates them (:class:`Stalls`). Every :data:`STALL_EVERY_S` s the far
+end then running (the echo's, or the rig's drive process) is stopped for `stall_ms` ms
+(SIGSTOP, SIGCONT), as a vCPU the hypervisor takes away stops what runs on it; both far
+ends get the same stalls, so that what the rig adds to them shows in its misses.
 """
 
+import contextlib
 import dataclasses
 import os
 import re
+import signal
 import subprocess
 import sys
 import tempfile
 import threading
 import time
 
-__all__ = ['SIGNIFICANCE', 'EchoResult', 'RigRun', 'RigTimer', 'how_it_ended', 'measure',
-           'run_echo', 'run_rig']
+__all__ = ['DRIVE_MARKER', 'SIGNIFICANCE', 'STALL_EVERY_S', 'STALL_MAX_MS', 'EchoResult',
+           'RigRun', 'RigTimer', 'StallResult', 'Stalls', 'descendants', 'how_it_ended',
+           'measure', 'run_echo', 'run_rig']
 
 ECHO_ID = 0x7E0
 REPLY_ID = 0x7E1
@@ -44,6 +53,13 @@ SERVER_PRIORITY = 70
 # The rig's misses beyond twice the echo's count against it only where chance (the test of
 # RigTimer.excess_p) would give them less often than this.
 SIGNIFICANCE = 0.05
+STALL_EVERY_S = 1.0
+# The longest stall `tsic-bench --rig-stall-ms` takes: half the interval between them.
+STALL_MAX_MS = 500.0 * STALL_EVERY_S
+# Above both far ends and the echo, so that the SIGCONT comes when it is due.
+STALL_PRIORITY = 90
+# The rig's far end: the plant node's drive process (its command line holds this).
+DRIVE_MARKER = 'tsic_ros.runtime.drive_process'
 _SUMMARY = re.compile(r'controller at the end: (.*); fault: (.*)$', re.MULTILINE)
 _ENDED = re.compile(r'^tsic-rig: (failed|stopped): (.*)$', re.MULTILINE)
 
@@ -94,11 +110,143 @@ class RigRun:
 
 
 @dataclasses.dataclass(frozen=True)
+class StallResult:
+    """The stalls emulated (:class:`Stalls`): how long, how often, how many each far end
+    got, and how long the longest held."""
+
+    stall_ms: float
+    every_s: float
+    echo: int
+    """Stalls of the echo's far end during the echo's periods."""
+    rig: int
+    """Stalls of the rig's drive process during the rig's run."""
+    longest_ms: float
+    """The longest a far end was held, SIGSTOP to SIGCONT, ms."""
+
+
+class Stalls:
+    """A stall of the far end every `every_s` s: the processes :meth:`aim` names are
+    stopped (SIGSTOP) for `stall_ms` ms and continued, from a thread of this process at
+    SCHED_FIFO :data:`STALL_PRIORITY` where the OS allows it. A context: the thread runs
+    inside it, and nothing it stopped stays stopped after it.
+
+    :param stall_ms: how long each stall holds, ms (> 0)
+    :param every_s: s between stalls
+    """
+
+    def __init__(self, stall_ms, every_s=STALL_EVERY_S):
+        if not stall_ms > 0 or not every_s > 0:
+            raise ValueError(f'stalls of {stall_ms!r} ms every {every_s!r} s: both must be > 0')
+        self.stall_ms = stall_ms
+        self.every_s = every_s
+        self._aim = (None, tuple)
+        self._counts = {}
+        self._longest_s = 0.0
+        self._stop = threading.Event()
+        self._thread = None
+
+    def aim(self, label=None, pids=tuple):
+        """Stall what `pids()` returns from now on, counted under `label` (None: nothing).
+
+        :param pids: called at each stall: the process ids to stop then
+        """
+        self._aim = (label, pids)
+
+    def count(self, label):
+        """Stalls so far under `label`."""
+        return self._counts.get(label, 0)
+
+    def result(self):
+        """The stalls so far: a :class:`StallResult`."""
+        return StallResult(self.stall_ms, self.every_s, self.count('echo'), self.count('rig'),
+                           self._longest_s * 1e3)
+
+    def __enter__(self):
+        self._thread = threading.Thread(target=self._run, name='stalls', daemon=True)
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        self._thread.join()
+        self.aim()
+
+    def _run(self):
+        from tsic_ros.runtime import realtime
+
+        while not self._stop.wait(self.every_s):
+            label, pids = self._aim
+            if label is None:
+                continue
+            # Named time-shared (a /proc scan may take milliseconds), held at SCHED_FIFO.
+            named = pids()
+            stopped = []
+            realtime.fifo(STALL_PRIORITY)
+            began = time.monotonic()
+            try:
+                for pid in named:
+                    try:
+                        os.kill(pid, signal.SIGSTOP)
+                        stopped.append(pid)
+                    except OSError:
+                        pass  # gone since it was named
+                if stopped:
+                    time.sleep(self.stall_ms / 1e3)
+            finally:
+                for pid in stopped:
+                    try:
+                        os.kill(pid, signal.SIGCONT)
+                    except OSError:
+                        pass
+                held = time.monotonic() - began
+                realtime.time_shared()
+            if stopped:
+                self._longest_s = max(self._longest_s, held)
+                self._counts[label] = self._counts.get(label, 0) + 1
+
+
+def descendants(marker, root=None):
+    """Ids of the processes below `root` (default: this one) whose command line holds
+    `marker`, from /proc (empty where there is none)."""
+    from tsic_ros.tools.bench_ros import stat_fields
+
+    root = os.getpid() if root is None else root
+    parents, lines = {}, {}
+    try:
+        names = os.listdir('/proc')
+    except OSError:
+        return []
+    for name in names:
+        if not name.isdigit():
+            continue
+        fields = stat_fields(f'/proc/{name}/stat')  # state, ppid, ...
+        try:
+            with open(f'/proc/{name}/cmdline', 'rb') as f:
+                line = f.read().replace(b'\0', b' ').decode(errors='replace')
+        except OSError:
+            fields = None
+        if fields is not None:  # else it ended meanwhile
+            parents[int(name)], lines[int(name)] = int(fields[1]), line
+    found = []
+    for pid, line in lines.items():
+        if marker not in line:
+            continue
+        up = parents.get(pid)
+        while up is not None and up != root and up > 1:
+            up = parents.get(up)
+        if up == root:
+            found.append(pid)
+    return found
+
+
+@dataclasses.dataclass(frozen=True)
 class RigTimer:
     """Both, and whether the rig met the target."""
 
     echo: EchoResult
     rig: RigRun
+    stalls: StallResult = None
+    """The stalls emulated at both far ends (None: none)."""
 
     @property
     def ratio(self):
@@ -140,7 +288,8 @@ class RigTimer:
         return {'echo': dataclasses.asdict(self.echo), 'rig': dataclasses.asdict(self.rig),
                 'echo_miss_fraction': self.echo.miss_fraction,
                 'rig_miss_fraction': self.rig.miss_fraction, 'ratio': self.ratio,
-                'excess_p': self.excess_p, 'met': self.met}
+                'excess_p': self.excess_p, 'met': self.met,
+                'stalls': None if self.stalls is None else dataclasses.asdict(self.stalls)}
 
 
 def _steal_pct(before):
@@ -189,11 +338,13 @@ def serve_echo(group, port):
         bus.shutdown()
 
 
-def run_echo(rate_hz, duration_s, between=None):
+def run_echo(rate_hz, duration_s, between=None, stalls=None):
     """The bare echo at `rate_hz` for `duration_s` s (after the far end first answered).
 
     :param between: called (no arguments) after the first half of the echo's periods;
         the second half runs after it returns (None: all of them at once)
+    :param stalls: :class:`Stalls` running, aimed at the far end during the echo's periods
+        (label `echo`)
     :raises RuntimeError: when the far end never answers.
     """
     import can
@@ -224,7 +375,11 @@ def run_echo(rate_hz, duration_s, between=None):
         for i, half in enumerate(halves):
             if i:
                 between()
+            if stalls is not None:
+                stalls.aim('echo', lambda: (child.pid,))
             blocks.append(_echo_block(bus, Pacer(period), half, timeout))
+            if stalls is not None:
+                stalls.aim()
     finally:
         bus.shutdown()
         child.terminate()
@@ -331,12 +486,41 @@ def how_it_ended(output):
     return ended.get('failed') or ended.get('stopped', '')
 
 
-def measure(rate_hz=1000.0, echo_s=60.0, rig_s=60.0, env=None):
+def _drive_process():
+    """A function naming the rig's drive process: looked for until found, then kept while
+    it runs."""
+    found = []
+
+    def pids():
+        if not found or not os.path.exists(f'/proc/{found[0]}'):
+            found[:] = descendants(DRIVE_MARKER)
+        return found
+
+    return pids
+
+
+def measure(rate_hz=1000.0, echo_s=60.0, rig_s=60.0, env=None, stall_ms=0.0):
     """The rig at `rate_hz`, bracketed by the echo (half of it before, half after): a
-    :class:`RigTimer`."""
+    :class:`RigTimer`.
+
+    :param stall_ms: > 0: both far ends stalled that long every :data:`STALL_EVERY_S` s
+        (:class:`Stalls`)
+    """
+    stalls = Stalls(stall_ms) if stall_ms else None
     rig = []
-    echo = run_echo(rate_hz, echo_s, between=lambda: rig.append(run_rig(rate_hz, rig_s, env)))
-    return RigTimer(echo, rig[0])
+
+    def between():
+        if stalls is not None:
+            stalls.aim('rig', _drive_process())
+        try:
+            rig.append(run_rig(rate_hz, rig_s, env))
+        finally:
+            if stalls is not None:
+                stalls.aim()
+
+    with stalls or contextlib.nullcontext():
+        echo = run_echo(rate_hz, echo_s, between=between, stalls=stalls)
+    return RigTimer(echo, rig[0], None if stalls is None else stalls.result())
 
 
 if __name__ == '__main__':

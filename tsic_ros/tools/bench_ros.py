@@ -131,14 +131,22 @@ def _wait(condition, timeout_s, what, children=None, step_s=0.02):
 
 # -- CPU accounting from /proc ------------------------------------------------------------
 
-def _stat_cpu_s(path):
-    """utime + stime of a /proc/<pid>[/task/<tid>]/stat, s (None if gone)."""
+def stat_fields(path):
+    """The fields of a /proc/<pid>[/task/<tid>]/stat after its `(comm)`, from `state` on
+    (None if gone): comm may hold spaces and parentheses, so it is cut at the last ')'."""
     try:
         with open(path, encoding='ascii', errors='replace') as f:
             data = f.read()
     except OSError:
         return None
-    fields = data[data.rindex(')') + 2:].split()
+    return data[data.rindex(')') + 2:].split()
+
+
+def _stat_cpu_s(path):
+    """utime + stime of a /proc/<pid>[/task/<tid>]/stat, s (None if gone)."""
+    fields = stat_fields(path)
+    if fields is None:
+        return None
     return (int(fields[11]) + int(fields[12])) / CLK_TCK
 
 
