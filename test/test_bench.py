@@ -340,8 +340,10 @@ def test_bad_arguments(capsys):
     assert bench.main(['--timer-duration', '0']) == 2
     assert bench.main(['--rig-stall-ms', '-1']) == 2
     assert bench.main(['--rig-stall-ms', 'nan']) == 2
+    assert bench.main(['--only', 'step', '--rig-stall-ms', '5']) == 2
     err = capsys.readouterr().err
-    assert err.count('tsic-bench:') == 4 and err.count('--rig-stall-ms must be 0..500') == 2
+    assert err.count('tsic-bench:') == 5 and err.count('--rig-stall-ms must be 0..500') == 2
+    assert 'stalls the rig section, which --only leaves out' in err
 
 
 def _stage(target, achieved, lost=0, published=100_000):

@@ -638,6 +638,8 @@ def _main(argv):
     if not 0.0 <= args.rig_stall_ms <= STALL_MAX_MS:
         raise UsageError(f'--rig-stall-ms must be 0..{STALL_MAX_MS:g} (ms), not '
                          f'{args.rig_stall_ms:g}')
+    if args.rig_stall_ms and 'rig' not in sections:
+        raise UsageError('--rig-stall-ms stalls the rig section, which --only leaves out')
     result = run(SCALES[name], sections, args.timer_duration, args.analyze_duration,
                  args.workdir, not args.no_realtime, args.rig_stall_ms)
     if args.json:

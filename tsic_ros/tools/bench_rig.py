@@ -354,8 +354,10 @@ def run_echo(rate_hz, duration_s, between=None, stalls=None):
     from tsic_ros.tools.rig import free_port, multicast_group
 
     group, port = multicast_group(), free_port()
+    # SIGKILL, not SIGTERM: a far end that a stall holds stopped takes only that one, and the
+    # bench killed mid-stall must not leave it stopped for ever.
     child = subprocess.Popen([sys.executable, '-m', 'tsic_ros.tools.bench_rig', 'serve',
-                              group, str(port)], preexec_fn=die_with_parent())
+                              group, str(port)], preexec_fn=die_with_parent(signal.SIGKILL))
     bus = _bus(group, port)
     period = 1.0 / rate_hz
     timeout = REPLY_TIMEOUT_PERIODS * period
