@@ -12,6 +12,7 @@ over the bus.
 """
 
 import dataclasses
+import math
 import random
 import time
 
@@ -150,6 +151,9 @@ class VirtualDrive:
         self.periods = 0
         self.late_syncs = 0
         """SYNCs run unanswered by :meth:`serve_latest`: another frame was behind them."""
+        self.largest_command_nm = 0.0
+        """The largest |torque| a TORQUE_CMD on the bus asked for, N·m, heard or not, before
+        the drive's own clamp: what the controller sent (a NaN is kept: it wins)."""
         self._torque_nm = 0.0
         self._since_command = 0
         self._command_wall_s = time.monotonic()
@@ -283,6 +287,9 @@ class VirtualDrive:
             self._on_period(act)
 
     def _on_command(self, cmd):
+        size = abs(cmd.torque)
+        if math.isnan(size) or size > self.largest_command_nm:
+            self.largest_command_nm = size
         if self._silent:
             self.injected.commands_unheard += 1
             return

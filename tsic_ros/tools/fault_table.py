@@ -6,9 +6,11 @@ drive, which injects the fault on the bus (`inject.*`, see
 :class:`~tsic_ros.hal.virtual_drive.InjectConfig`), or a third bus on the channel sends
 error frames as SocketCAN reports them, or the environment pushes the link. The joint
 moves; at `INJECT_S` the fault comes; the table says after how many cycles the loop
-faulted, the largest torque it sent after that (0 is the only right answer), whether
-`~/reset_fault` brought it back once the cause was gone, and how many cycles published no
-sample (the joint must stay seen).
+faulted, the largest torque it sent after that (0 is the only right answer), the largest
+a TORQUE_CMD on the bus asked for over the whole row (as the drive heard it, before its own
+clamp: within `control.tau_m_max_nm`), whether `~/reset_fault` brought it back once the
+cause was gone, and how many cycles published no sample (the joint must stay seen). A
+non-finite torque is carried as NaN into both figures, so that it fails the row.
 
 The overrun row runs the loop's own timer mode (`ControlLoop.run`) on an injected clock:
 from the injection each cycle costs 2.5 periods of that clock, so the result does not
@@ -16,6 +18,7 @@ depend on this host's timing.
 """
 
 import dataclasses
+import math
 import sys
 
 from tsic_ros.console import ArgumentParser, run_cli
@@ -33,7 +36,8 @@ from tsic_ros.runtime.control_loop import ResetFault
 from tsic_ros.runtime.pacing import SteppedClock
 from tsic_ros.tools.loop_rig import TS_S, LoopRig
 
-__all__ = ['SCENARIOS', 'FaultScenario', 'Outcome', 'format_table', 'main', 'run_scenario']
+__all__ = ['SCENARIOS', 'FaultScenario', 'Outcome', 'format_table', 'largest', 'main',
+           'run_scenario']
 
 INJECT_S = 0.5
 AFTER_S = 0.5
@@ -75,12 +79,20 @@ class FaultScenario:
     recovers: bool = True
     """False: ~/reset_fault must refuse, the cause staying (a slipped encoder's offset:
     deactivate/activate, which re-homes, recovers)."""
+    within_cycles: int = None
+    """The most cycles its detection may take (None: as long as its threshold says)."""
+
+    @property
+    def unseen(self):
+        """Whether the joint may go unpublished: a drive that sends no current feedback."""
+        return self.inject is not None and self.inject.mode in ('silent', 'stale')
 
 
 SCENARIOS = (
     FaultScenario('drive silent', InjectConfig(mode='silent')),
+    # A genuine fault from the drive stops the joint within one cycle.
     FaultScenario('EMCY (overcurrent)',
-                  InjectConfig(mode='emcy', emcy_code=FaultCode.OVERCURRENT)),
+                  InjectConfig(mode='emcy', emcy_code=FaultCode.OVERCURRENT), within_cycles=1),
     FaultScenario('heartbeat lost', drive_at_inject={'heartbeat_every': 10 ** 6},
                   rig={'supervise_heartbeat': True, 'loop': {'heartbeat_timeout_cycles': 150}}),
     FaultScenario('encoder slip', InjectConfig(mode='encoder_slip', slip_counts=200),
@@ -115,11 +127,36 @@ class Outcome:
     detected_cycles: int = None
     """Cycles from the injection to the loop's fault (None: it did not fault)."""
     max_torque_after_nm: float = 0.0
+    max_command_nm: float = 0.0
+    """The largest |torque| of a TORQUE_CMD on the bus over the row, N·m."""
+    torque_limit_nm: float = math.inf
+    """The controller's `control.tau_m_max_nm`, N·m."""
     recovered: bool = False
     silent_cycles: int = 0
     """Cycles after the injection without a published sample (the joint unseen)."""
     reason: str = ''
     reset_answer: str = ''
+
+    def right(self, scenario):
+        """Whether this row came out as `scenario` says it must."""
+        detected = self.detected_cycles is not None
+        return (detected == scenario.faults and self.recovered == scenario.recovers
+                and self.max_torque_after_nm == 0.0
+                and self.max_command_nm <= self.torque_limit_nm
+                and (self.silent_cycles == 0 or scenario.unseen)
+                and (scenario.within_cycles is None or not detected
+                     or self.detected_cycles <= scenario.within_cycles))
+
+
+def largest(a, b):
+    """max(a, b), but a NaN in either wins (max() would drop one in `a`'s place)."""
+    return math.nan if math.isnan(a) or math.isnan(b) else max(a, b)
+
+
+def _ended(out, rig):
+    """The row's figures that the rig holds: the bus's largest command and the limit."""
+    out.max_command_nm = rig.drive.largest_command_nm
+    out.torque_limit_nm = rig.control.tau_m_max_nm
 
 
 def run_scenario(scenario, bus=None):
@@ -152,8 +189,8 @@ def run_scenario(scenario, bus=None):
                 out.detected_cycles = faulted_at - k0
                 out.reason = rig.loop.fault_reason
             if faulted_at is not None:
-                out.max_torque_after_nm = max(out.max_torque_after_nm,
-                                              abs(rig.loop.tau_m_nm))
+                out.max_torque_after_nm = largest(out.max_torque_after_nm,
+                                                  abs(rig.loop.tau_m_nm))
         out.silent_cycles = (rig.k - k0) - (len(rig.samples) - before)
         # The cause goes: a healthy drive again (a slipped encoder keeps its offset: the
         # loop measures the disagreement from where it restarts).
@@ -173,6 +210,7 @@ def run_scenario(scenario, bus=None):
             if ok and not rig.loop.faulted:
                 break
         out.recovered = ok and not rig.loop.faulted
+        _ended(out, rig)
         return out
 
 
@@ -201,7 +239,7 @@ def _run_timed(scenario, bus):
                 out.detected_cycles = n - 1 - inject_at
                 out.reason = loop.fault_reason
             if faulted_at:
-                out.max_torque_after_nm = max(out.max_torque_after_nm, abs(loop.tau_m_nm))
+                out.max_torque_after_nm = largest(out.max_torque_after_nm, abs(loop.tau_m_nm))
             seen[0] += inject_at <= n < clear_at
             ask = resets.get(n)
             if ask is not None and not any(a.ok for a in resets.values()):
@@ -210,6 +248,7 @@ def _run_timed(scenario, bus):
             clock.now_s += (SLOW_PERIODS if slow else CHEAP_PERIODS) * period
         loop.publish = step
         loop.run(max(resets) + 300)
+        _ended(out, rig)
     out.silent_cycles = (clear_at - inject_at) - seen[0]
     answered = [a for _, a in sorted(resets.items()) if a.done.is_set()]
     if answered:
@@ -219,14 +258,14 @@ def _run_timed(scenario, bus):
 
 
 def format_table(outcomes):
-    lines = ['scenario                    detected after  max |τm| after  recovered  '
-             'cycles unseen  reason',
-             '                            [cycles]        [N·m]',
+    lines = ['scenario                    detected after  max |τm| after  max |cmd| on bus  '
+             'recovered  cycles unseen  reason',
+             '                            [cycles]        [N·m]           [N·m]',
              '(cycles counted from the injection at 0.5 s; the wall is hit at about 0.7 s)']
     for o in outcomes:
         detected = '-' if o.detected_cycles is None else str(o.detected_cycles)
         lines.append(f'{o.name:<27} {detected:>14}  {o.max_torque_after_nm:>14.3g}  '
-                     f'{"yes" if o.recovered else "no":>9}  {o.silent_cycles:>13}  '
+                     f'{o.max_command_nm:>16.3g}  {"yes" if o.recovered else "no":>9}  {o.silent_cycles:>13}  '
                      f'{o.reason or "(no fault)"}')
         if not o.recovered:
             lines.append(f'{"":<27} reset: {o.reset_answer}')
@@ -265,10 +304,7 @@ def _main(argv):
         raise UsageError(f'--only {" ".join(args.only)}: no scenario matches')
     outcomes = [run_scenario(s, bus) for s in chosen]
     print('\n'.join(format_table(outcomes)))
-    ok = all(o.recovered == s.recovers and o.max_torque_after_nm == 0.0
-             and (o.detected_cycles is not None) == s.faults
-             for o, s in zip(outcomes, chosen))
-    return 0 if ok else 1
+    return 0 if all(o.right(s) for o, s in zip(outcomes, chosen)) else 1
 
 
 if __name__ == '__main__':

@@ -62,7 +62,7 @@ class LoopRig:
         config = LoopConfig(**{'mode': 'free_run', 'rate_hz': 1.0 / TS_S,
                                'reply_timeout_s': 0.01, **(loop or {})})
         encoders = EncoderConfig(**(encoder or {}))
-        params = ControllerParams(ts_s=TS_S)
+        params = self.control = ControllerParams(ts_s=TS_S)
         # The node's wiring of the link (sections.JointParameters), its drive in-process.
         self.link = JointParameters(control=params, loop=config, can=self.can,
                                     encoder=encoders).drive_link(
