@@ -67,6 +67,21 @@ def test_comply_and_stop_leave_the_wall_and_hold_where_they_hit(wall_runs):
             assert np.max(kf_held) > 100.0  # the schedule's stiff Kf once free again
 
 
+def test_the_ate_term_detects_the_touch_sooner():
+    """|τ̂| counts τ̂bl where the ATE compensation adds it: the backlash closes before the
+    MEDOB sees the contact, so the reflex comes cycles sooner than on τ̂ext alone."""
+    traj = point_to_point(0.2, 1.2, 0.0, 0.6)
+    first = {}
+    for ate in (True, False):
+        run = simulate(ControllerParams(ts_s=TS, ate_compensation=ate), PlantParams(), WALL,
+                       traj, 0.8, collision=CollisionParams(reaction='stop', torque_nm=3.0,
+                                                            cycles=2))
+        first[ate] = np.flatnonzero(run['collision'] > 0.5)[0]
+        touch = np.flatnonzero(run['tau_contact_nm'] > 0.0)[0]
+    assert first[True] - touch <= 3
+    assert first[False] - first[True] >= 2, first
+
+
 def test_fault_zeroes_the_torque_for_good(wall_runs):
     run = wall_runs['fault']
     zero = np.flatnonzero((run['tau_m_nm'] == 0.0) & (run['t_s'] > 0.3))

@@ -12,7 +12,7 @@ from tsic_ros.hal.transport import (CAN_ERR_BUSOFF, CAN_ERR_CRTL, CAN_ERR_CRTL_A
                                     CAN_ERR_CRTL_TX_WARNING, CAN_ERR_RESTARTED, error_frame)
 from tsic_ros.hal.virtual_drive import InjectConfig
 from tsic_ros.plant.params import Scenario
-from tsic_ros.runtime.control_loop import ResetFault
+from tsic_ros.runtime.control_loop import Hold, ResetFault
 from tsic_ros.runtime.pacing import SteppedClock
 from tsic_ros.tools.loop_rig import LoopRig
 
@@ -67,6 +67,35 @@ def test_a_collision_fault_resets_and_the_joint_holds_then_moves(rigs):
     rig.run(2.0)
     assert not rig.loop.faulted and abs(rig.plant.theta_l_rad) < 0.01
     assert all(math.isfinite(s.tau_m_nm) and abs(s.tau_m_nm) <= 0.64 for s in rig.samples)
+
+
+def test_setpoints_are_ignored_while_faulted_and_the_recovery_holds_the_joint(rigs):
+    rig = rigs()
+    rig.run(0.05)
+    rig.drive.inject = InjectConfig(mode='emcy')
+    rig.run(0.01)
+    assert rig.loop.faulted
+    rig.drive.inject = InjectConfig()
+    before = rig.loop.stats.ignored_commands
+    for position_rad in (0.3, 0.4):
+        rig.loop.submit(Hold(position_rad))
+    rig.move([1.0], [0.5])
+    rig.run(0.05)
+    assert rig.loop.stats.ignored_commands - before == 3
+    assert sum('ignored while faulted' in text for _, text in rig.logs) == 1
+    assert all(abs(s.theta_cmd_rad) < 1e-3 and s.tau_m_nm == 0.0 for s in _after_fault(rig))
+    for _ in range(3):  # the drive clears the fault it latched at the first reset
+        ok, _reason = rig.reset_fault()
+        if ok:
+            break
+    assert ok
+    rig.run(0.5)
+    # None of them took effect: the joint holds where it was.
+    assert abs(rig.samples[-1].theta_cmd_rad) < 1e-3 and abs(rig.plant.theta_l_rad) < 1e-3
+    rig.loop.submit(Hold(0.05))
+    rig.run(1.0)
+    assert rig.loop.stats.ignored_commands - before == 3
+    assert abs(rig.plant.theta_l_rad - 0.05) < 5e-3
 
 
 def test_a_lost_heartbeat_faults(rigs):

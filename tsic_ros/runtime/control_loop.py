@@ -265,6 +265,8 @@ class LoopStats:
         """The most cycles in a row without a current FEEDBACK (the loop faults at
         `loop.max_missed_cycles`)."""
         self.rejected_commands = 0
+        self.ignored_commands = 0
+        """Holds and Follows handed in while faulted (recovery starts from the joint)."""
         self.boot_cycles = 0
         """Timer mode: cycles run before the drive was up (see LoopConfig.boot_cycles)."""
         self.started_wall_s = None
@@ -284,6 +286,7 @@ class LoopStats:
             'missed_feedback': self.missed_feedback,
             'longest_missed_run': self.longest_missed_run,
             'rejected_commands': self.rejected_commands,
+            'ignored_commands': self.ignored_commands,
             'boot_cycles': self.boot_cycles,
         }
 
@@ -339,6 +342,7 @@ class ControlLoop:
         self._e0_rad = None
         self._ratio = 1.0
         self._booting = None  # decided by the first run()
+        self._ignored_before_fault = 0
         self._boot_answered = 0
 
     # -- handoff from ROS callbacks ----------------------------------------------------
@@ -348,7 +352,9 @@ class ControlLoop:
         the loop.
 
         It takes effect at the start of the next cycle; a rejected one is counted in
-        `stats.rejected_commands` and logged.
+        `stats.rejected_commands` and logged. While faulted a Hold or Follow is ignored
+        (counted in `stats.ignored_commands`, the first of each fault logged): a recovery
+        holds where the joint is then.
         """
         self._inbox.append(command)
 
@@ -658,6 +664,8 @@ class ControlLoop:
                         self.limits = command.limits
                         if self._command is not None:
                             self._command.limits = command.limits
+                elif self._fault:
+                    self._ignore(command)
                 elif self._command is None:
                     # No feedback yet: nothing to start from; keep it for the next cycle.
                     inbox.appendleft(command)
@@ -669,6 +677,13 @@ class ControlLoop:
             except (ValueError, ConfigError) as exc:
                 self.stats.rejected_commands += 1
                 self._log('warn', f'command rejected: {exc}')
+
+    def _ignore(self, command):
+        stats = self.stats
+        if stats.ignored_commands == self._ignored_before_fault:
+            self._log('warn', f'{type(command).__name__} ignored while faulted '
+                              f'({self.fault_reason}): reset the fault first')
+        stats.ignored_commands += 1
 
     def _follow(self, command, t_s):
         if isinstance(command, Hold):
@@ -688,6 +703,7 @@ class ControlLoop:
         if not self._fault:
             self._fault = True
             self.fault_reason = reason
+            self._ignored_before_fault = self.stats.ignored_commands
             state = self.controller.snapshot()
             if state is None:
                 self._fault_state = _NOT_STEPPED
