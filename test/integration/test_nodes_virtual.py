@@ -163,6 +163,52 @@ def test_a_collision_fault_is_published_and_reset_over_the_service():
         rig.close()
 
 
+def test_a_drive_fault_recovers_by_deactivate_and_activate(rig):
+    """EMCY from the drive (its code named), then the lifecycle way back: deactivate and
+    activate send the drive a fault reset and start a new loop from where the joint is."""
+    plant = rig.plant
+    assert plant.set_parameters([Parameter('inject.emcy_code', value=7),
+                                 Parameter('inject.mode', value='emcy')])[0].successful
+    wait_for(lambda: rig.loop.faulted, 30, 'the EMCY fault')
+    assert 'drive fault: load_encoder' in rig.loop.fault_reason
+    assert plant.set_parameters([Parameter('inject.mode', value='none')])[0].successful
+    faulted = rig.loop
+    rig.controller.trigger_deactivate()
+    rig.controller.trigger_activate()
+    rig.wait_running()
+    assert rig.loop is not faulted
+    rig.run_cycles(200)
+    assert not rig.loop.faulted, rig.loop.fault_reason
+    rig.follow([(0.5, 0.1)])
+    rig.run_cycles(1500)
+    assert not rig.loop.faulted and abs(plant.actuator.theta_l_rad - 0.1) < 5e-3
+
+
+def test_a_collision_reflex_is_reported_on_the_state_and_diagnostics():
+    """collision.reaction comply into a wall: the `collision` label of
+    /tsic/controller_state goes to 1, /diagnostics counts it and says what holds."""
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    rig = Rig(controller={'collision.reaction': 'comply', 'collision.torque_nm': 1.0},
+              plant={'scenario.wall': True, 'scenario.wall_angle_rad': 0.2})
+    try:
+        got = []
+        rig.probe.create_subscription(DiagnosticArray, '/diagnostics',
+                                      lambda m: got.append(_diagnostics_values(m)), 10)
+        rig.wait_running()
+        assert all(v['collision'] == 0.0 for _, v in rig.states)
+        rig.follow([(1.0, 0.5)])
+        wait_for(lambda: any(v['collision'] == 1.0 for _, v in rig.states), 60,
+                 'a state flagged as colliding')
+        wait_for(lambda: any(v.get('collisions') == '1' for v in got), 60,
+                 'the collision on /diagnostics')
+        values = next(v for v in got if v.get('collisions') == '1')
+        assert values['collision_reflex'].startswith('comply holding since |tau_hat|')
+        assert not rig.loop.faulted
+    finally:
+        rig.close()
+
+
 # -- issue 10: per-topic rates, and the threaded publisher of timer mode ------------------
 
 def test_publish_rates_are_parameters_with_ranges_and_change_live(rig):
