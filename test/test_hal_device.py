@@ -97,6 +97,25 @@ def test_noise_is_counted_not_raised(dev, buses):
     assert dev.recv(0.0) is None
 
 
+def test_frames_failing_their_crc_are_counted_and_not_obeyed(dev, buses):
+    """The drive's side of the E2E check: a SYNC or an enabling command whose CRC does not
+    match (forged, corrupted or another node's) is no event; the genuine ones after it are."""
+    _, peer, raw = buses
+    fid = codec.torque_cmd_id(NODE)
+    for frame_id, payload in ((codec.SYNC_ID, codec.encode_sync(5)),
+                              (fid, codec.encode_torque_cmd(5, 0.6, True))):
+        forged = bytearray(e2e.protect(frame_id, payload))
+        forged[0] ^= 0x01  # one bit of the payload: the CRC over it no longer holds
+        raw.send(can.Message(arbitration_id=frame_id, data=bytes(forged), is_extended_id=False))
+    sync(peer, 6)
+    command(peer, 6, torque=0.1)
+    events = dev.poll()
+    assert [(type(e).__name__, e.counter) for e in events] == [('Sync', 6), ('TorqueCmd', 6)]
+    assert events[1].torque == pytest.approx(0.1, abs=1e-6)
+    assert dev.counters.crc_errors == 2
+    assert (dev.counters.syncs, dev.counters.commands) == (1, 1)
+
+
 def test_replies_reach_the_controller_side(dev, buses):
     peer = buses[1]
     assert dev.send_feedback(7, -2**23, 2**23 - 1)
