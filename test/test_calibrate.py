@@ -184,8 +184,14 @@ def test_text_report_shows_each_value_with_its_spread(tmp_path):
     (['--set', 'calibrate.nosuch=1'], 'calibrate.nosuch'),
     (['--set', 'plant.encoder_direction_l=0'], 'encoder_direction_l'),
     (['--params-file', '/nonexistent.yaml'], '/nonexistent.yaml'),
+    (['--params-file', '{malformed}'], '{malformed} is not valid YAML'),
+    (['--interface', 'nosuch', '--channel', 'x'], "CAN interface 'nosuch'"),
 ])
-def test_bad_input_is_one_line_and_exit_2(args, named):
+def test_bad_input_is_one_line_and_exit_2(tmp_path, args, named):
+    malformed = tmp_path / 'malformed.yaml'
+    malformed.write_text('controller:\n  ros__parameters:\n    loop: [unclosed\n')
+    args = [a.format(malformed=malformed) for a in args]
+    named = named.format(malformed=malformed)
     done = subprocess.run([CALIBRATE, '--virtual',
                            *args], capture_output=True, text=True, timeout=120)
     assert done.returncode == 2

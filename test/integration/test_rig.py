@@ -228,6 +228,14 @@ def test_rig_bad_input_names_the_argument(capsys, argv, names):
     assert err.count('\n') == 1 and names in err, err
 
 
+def test_rig_names_a_malformed_config(tmp_path, capsys):
+    config = tmp_path / 'rig.yaml'
+    config.write_text('controller:\n  ros__parameters:\n    loop: [unclosed\n')
+    assert rig_tool.main(['--config', str(config)]) == 2
+    out, err = capsys.readouterr()
+    assert out == '' and err.count('\n') == 1 and f'{config} is not valid YAML' in err, err
+
+
 def test_hardware_starts_no_virtual_plant(tmp_path):
     """With --hardware the rig starts recorder and controller only. This host has no
     kernel CAN, so the controller cannot configure on can0: the rig says so and stops."""

@@ -67,6 +67,25 @@ def test_bad_start_up_input_is_one_line_and_exit_2(tmp_path, exe, args, named):
     assert lines[0].startswith(f'{exe}: error: ') and named in lines[0], lines[0]
 
 
+@pytest.mark.parametrize('args, named', [
+    (['--interface', 'nosuch', '--channel', 'x'], "--interface: 'nosuch'"),
+    (['--interface', 'socketcan'], '--channel'),
+    (['--out', '{file}'], '{file}'),
+    (['--bogus'], '--bogus'),
+])
+def test_demo_bad_input_is_one_line_and_exit_2(tmp_path, args, named):
+    taken = tmp_path / 'a_file'
+    taken.write_text('')
+    args = [a.format(file=taken) for a in args]
+    named = named.format(file=taken)
+    proc = subprocess.run([os.path.join(BIN, 'tsic-demo'), *args], capture_output=True,
+                          text=True, timeout=60, env=_env(), cwd=tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stdout == '' and 'Traceback' not in proc.stderr
+    line, = proc.stderr.splitlines()
+    assert line.startswith('tsic-demo: error: ') and named in line, line
+
+
 def test_failed_autostart_configure_stays_up_and_says_so_on_diagnostics():
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
