@@ -5,6 +5,9 @@ is the controller's DriveLink, so what is checked is what a controller would see
 """
 
 import os
+import signal
+import subprocess
+import sys
 import time
 
 import pytest
@@ -125,3 +128,40 @@ def test_in_real_time_the_drive_answers_from_its_own_process(request):
     assert not plant.drive_process.alive
     with pytest.raises(ProcessLookupError):
         os.kill(child, 0)
+
+
+def test_the_drive_process_answers_while_the_node_is_stopped(tmp_path):
+    """Nothing on the reply path waits for the node (issue 11, item 6): `tsic-plant` with
+    `realtime` held stopped (SIGSTOP: no ROS, no GIL, no thread of it runs), its drive
+    process still answers every SYNC."""
+    from tsic_ros.tools.bench_rig import DRIVE_MARKER, descendants
+    from tsic_ros.tools.rig import free_port, multicast_group
+
+    group, port = multicast_group(), free_port()
+    env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               ROS_DOMAIN_ID=str(190 + 2 * (os.getpid() % 10)))
+    node = subprocess.Popen(
+        [os.path.join(os.path.dirname(sys.executable), 'tsic-plant'), '--ros-args',
+         '-p', 'can.interface:=udp_multicast', '-p', f'can.channel:={group}',
+         '-p', f'can.port:={port}', '-p', 'realtime:=true'],
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env, cwd=tmp_path)
+    transport = CanTransport('udp_multicast', group, port=port)
+    link = DriveLink(transport, 1)
+    stopped = False
+    try:
+        wait_for(lambda: node.poll() is not None or cycle(link, 0.2).feedback_ok, 30,
+                 'the plant to answer')
+        assert node.poll() is None, node.stderr.read()
+        children = descendants(DRIVE_MARKER, root=node.pid)
+        assert len(children) == 1
+        os.kill(node.pid, signal.SIGSTOP)
+        stopped = True
+        answered = sum(cycle(link, 0.5).feedback_ok for _ in range(300))
+        assert answered == 300
+        assert node.poll() is None  # still there, stopped, while its drive answered
+    finally:
+        if stopped:
+            os.kill(node.pid, signal.SIGCONT)
+        node.terminate()
+        node.wait(30)
+        transport.close()

@@ -4,9 +4,11 @@ python-can's `udp_multicast` on an interface-local group (no frame leaves the ho
 port of this test's own; the controller in `free_run` (lockstep: no deadline depends on
 the host's load). The test watches the bus itself (a third python-can bus on the group)
 and the controller over ROS (a probe node in a domain of its own). The recorder's SIGKILL
-is test_recorder.test_killed_recorder_leaves_an_analysable_bag.
+is here with the joint running beside it, and in
+test_recorder.test_killed_recorder_leaves_an_analysable_bag counted message by message.
 """
 
+import json
 import os
 import signal
 import subprocess
@@ -15,6 +17,7 @@ import time
 
 import can
 import pytest
+import yaml
 
 from tsic_ros.hal import codec
 from tsic_ros.hal.faults import FaultCode
@@ -116,6 +119,15 @@ def _ros_probe():
     return rclpy, context, node, executor
 
 
+def _spinner(executor):
+    def spin_until(condition, timeout_s, what):
+        deadline = time.monotonic() + timeout_s
+        while not condition():
+            assert time.monotonic() < deadline, f'timed out waiting for {what}'
+            executor.spin_once(timeout_sec=0.1)
+    return spin_until
+
+
 def test_a_killed_plant_faults_the_controller_and_a_restarted_one_resets(bus):
     from diagnostic_msgs.msg import DiagnosticArray
     from std_srvs.srv import Trigger
@@ -125,12 +137,7 @@ def test_a_killed_plant_faults_the_controller_and_a_restarted_one_resets(bus):
     node.create_subscription(DiagnosticArray, '/diagnostics',
                              lambda m: messages.extend(m.status), 10)
     client = node.create_client(Trigger, '/controller/reset_fault')
-
-    def spin_until(condition, timeout_s, what):
-        deadline = time.monotonic() + timeout_s
-        while not condition():
-            assert time.monotonic() < deadline, f'timed out waiting for {what}'
-            executor.spin_once(timeout_sec=0.1)
+    spin_until = _spinner(executor)
 
     def reset():
         future = client.call_async(Trigger.Request())
@@ -162,3 +169,54 @@ def test_a_killed_plant_faults_the_controller_and_a_restarted_one_resets(bus):
     finally:
         node.destroy_node()
         rclpy.try_shutdown(context=context)
+
+
+def test_a_killed_recorder_leaves_the_joint_running_and_its_bag_readable(bus, tmp_path):
+    """The recorder SIGKILLed beside a running joint: plant and controller go on without a
+    fault, and the bag reads back up to its last chunk on disk."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+
+    rclpy, context, node, executor = _ros_probe()
+    statuses = []
+    node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: statuses.extend(
+        s for s in m.status if s.name == 'tsic_ros: controller'), 10)
+    spin_until = _spinner(executor)
+    bag = tmp_path / 'bag'
+
+    def on_disk():
+        try:
+            info = yaml.safe_load((bag / 'metadata.yaml').read_text())
+        except (OSError, yaml.YAMLError):
+            return 0
+        return info['rosbag2_bagfile_information']['message_count']
+
+    try:
+        bus.plant()
+        bus.controller()
+        # Small chunks, so that several reach the disk before the kill.
+        recorder = subprocess.Popen(
+            [os.path.join(BIN, 'tsic-recorder'), '--ros-args', '-p', f'bag:={bag}',
+             '-p', 'chunk_size_bytes:=32768', '-p', 'chunk_max_duration_s:=0.0'],
+            env=bus.env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        bus.procs.append(recorder)
+        spin_until(lambda: any(s.message == 'ok' for s in statuses), TIMEOUT_S,
+                   'the controller running')
+        spin_until(lambda: on_disk() > 1000, TIMEOUT_S, 'chunks of the bag on disk')
+        recorder.send_signal(signal.SIGKILL)
+        recorder.communicate(timeout=30)
+        kept = on_disk()
+        statuses.clear()
+        spin_until(lambda: len(statuses) >= 3, TIMEOUT_S, 'the controller after the kill')
+        assert all(s.level == DiagnosticStatus.OK for s in statuses), statuses[-1].message
+        assert all(p.poll() is None for p in bus.procs[:2])  # plant and controller
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+    assert recorder.returncode == -signal.SIGKILL
+    result = subprocess.run([os.path.join(BIN, 'tsic-analyze'), str(bag), '--json'],
+                            capture_output=True, text=True, env=bus.env, timeout=300)
+    assert result.returncode == 0, result.stderr
+    out = json.loads(result.stdout)
+    assert out['truncated_files'], 'a killed recording has no summary'
+    assert sum(out['message_counts'].values()) >= kept
+    assert out['message_counts']['/tsic/controller_state'] > 0

@@ -191,7 +191,8 @@ def flood_seen(values):
 
 
 def peak_torque(states):
-    return max(abs(s['tau_m_nm']) for s in states)
+    """The largest |τm|, N·m; NaN if one was not finite (max() would drop a later NaN)."""
+    return float(np.max(np.abs([s['tau_m_nm'] for s in states]), initial=0.0))
 
 
 @pytest.fixture(scope='module')
