@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from tsic_ros.control.collision import CollisionDetector, CollisionParams
-from tsic_ros.control.joint_controller import JointController
 from tsic_ros.control.params import ControllerParams
 from tsic_ros.control.trajectory import point_to_point
 from tsic_ros.exceptions import ConfigError
@@ -89,16 +88,17 @@ def test_fault_zeroes_the_torque_for_good(wall_runs):
 
 
 def test_fault_reason_names_the_threshold():
-    c = JointController(ControllerParams(ts_s=TS), REFLEX['fault'])
-    c.reset(0.0, 0.0)
-    # a pushing environment seen by the MEDOB: a large applied torque, no motion
-    for _ in range(200):
-        c.step(0.0, 0.0, 0.0)
-        c._tau_applied = 0.64  # noqa: SLF001 - what the observers see as applied
-        if c.fault:
-            break
-    assert c.fault and 'collision.torque_nm = 1' in c.fault_reason
-    assert c.step(0.0, 0.0, 0.0) == 0.0
+    rig = LoopRig(collision=REFLEX['fault'], scenario=WALL)
+    try:
+        rig.run(0.05)
+        rig.move([1.0], [0.6])
+        rig.run(1.5)
+        controller = rig.loop.controller
+        assert controller.fault and 'collision.torque_nm = 1' in controller.fault_reason
+        assert rig.loop.fault_reason == controller.fault_reason
+        assert controller.step(0.3, 0.3, 0.6) == 0.0  # latched: nothing until a reset
+    finally:
+        rig.close()
 
 
 def test_a_new_command_after_the_reflex_starts_where_it_held():

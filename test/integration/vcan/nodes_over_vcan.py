@@ -13,10 +13,12 @@ import sys
 import time
 
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.srv import ListParameters
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.dirname(
     os.path.abspath(__file__)))))
@@ -66,8 +68,9 @@ class NodesOverVcan:
                                 + ros_args({**can, **controller}))
         # The plant first: a controller that finds no drive faults after its boot timeout,
         # and starting a process in the guest takes many seconds.
-        self.procs = [subprocess.Popen([os.path.join(BIN, 'tsic-plant'), '--ros-args']
-                                       + ros_args({**can, **plant}), env=self.env, cwd=ROOT)]
+        self._plant_cmd = ([os.path.join(BIN, 'tsic-plant'), '--ros-args']
+                           + ros_args({**can, **plant}))
+        self.procs = [subprocess.Popen(self._plant_cmd, env=self.env, cwd=ROOT)]
         os.environ['ROS_DOMAIN_ID'] = str(domain_id)
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
@@ -76,6 +79,11 @@ class NodesOverVcan:
         self.node.create_subscription(JointState, '/tsic/controller_state',
                                       lambda m: self.states.append(labelled(m)), KEEP_ALL)
         self._plant_params = self.node.create_client(ListParameters, '/plant/list_parameters')
+        # (wall s, level, message, {key: value}) of each /diagnostics of the controller.
+        self.diagnostics = []
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag,
+                                      KEEP_ALL)
+        self.reset_client = self.node.create_client(Trigger, '/controller/reset_fault')
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
 
@@ -83,6 +91,44 @@ class NodesOverVcan:
         """Start the controller once the plant's node is up."""
         self.spin_until(self._plant_params.service_is_ready, 'the plant to come up')
         self.procs.append(subprocess.Popen(self._controller_cmd, env=self.env, cwd=ROOT))
+
+    def start_plant(self):
+        """Start another plant process (after :meth:`kill` of the first), as at the start."""
+        self.procs.insert(0, subprocess.Popen(self._plant_cmd, env=self.env, cwd=ROOT))
+
+    def kill(self, proc):
+        """SIGKILL `proc`, one of `procs`, and wait for it (it leaves `procs`)."""
+        self.procs.remove(proc)
+        proc.kill()
+        proc.wait(60)
+
+    def _on_diag(self, msg):
+        for status in msg.status:
+            if status.name.endswith(': controller'):
+                level = status.level
+                level = int.from_bytes(level, 'little') if isinstance(level, bytes) else level
+                self.diagnostics.append((time.monotonic(), int(level), status.message,
+                                         {kv.key: kv.value for kv in status.values}))
+
+    def latest_diagnostics(self, after_s):
+        """The first /diagnostics of the controller received after wall time `after_s`."""
+        self.spin_until(lambda: self.diagnostics and self.diagnostics[-1][0] > after_s,
+                        'a /diagnostics of the controller')
+        return self.diagnostics[-1]
+
+    def reset_fault(self):
+        """Call ~/reset_fault; its (success, message)."""
+        self.spin_until(self.reset_client.service_is_ready, 'the reset_fault service')
+        future = self.reset_client.call_async(Trigger.Request())
+        self.spin_until(future.done, 'the reset_fault answer')
+        return future.result().success, future.result().message
+
+    def recover(self, what, timeout_s=120.0):
+        """`~/reset_fault` until it is taken, then spin until a state published after it
+        has come: states the loop published while faulted may still be on their way (a
+        slow guest), and a move timed from them would start before the reset."""
+        self.spin_until(lambda: self.reset_fault()[0], what, timeout_s=timeout_s)
+        self.spin_until(lambda: not self.states[-1]['fault'], f'a state after {what}')
 
     def spin_until(self, condition, what, timeout_s=TIMEOUT_S):
         """Spin the probe until `condition()`; fail on a timeout or a process that ended."""

@@ -2,20 +2,22 @@
 
 `make test-faults` runs every scenario on python-can's in-process bus; here the ones whose
 fault is on the bus run again with every frame through the kernel's CAN stack: the drive
-falling silent, its EMCY, replies with a stale counter, garbage on the bus, and the CAN
-controller's error frames (bus-off, error-passive), which vcan carries from one socket to
-the others as a controller's driver would. The rows not about the bus (a collision, a joint pushed
-beyond its limits, the loop's overruns) stay on the host. vcan1: one SYNC master a bus,
-and the other tests use vcan0.
+falling silent, its EMCY, its heartbeat stopping, a slipping encoder's counts, replies with
+a stale counter, garbage on the bus, and the CAN controller's error frames (bus-off,
+error-passive, error-warning), which vcan carries from one socket to the others as a
+controller's driver would. The rows not about the bus (a collision, a joint pushed beyond
+its limits, the loop's overruns) stay on the host. vcan1: one SYNC master a bus, and the
+other tests use vcan0.
 """
 
 import subprocess
 import sys
 
-# The rows whose fault is the bus's or a frame's (the heartbeat, the slipping encoder and
-# error-warning add nothing the bus does differently, and the guest is ~17x slower).
-BUS_ROWS = ('drive silent', 'EMCY', 'drive replies stale', 'garbage', 'CAN bus-off',
-            'CAN error-passive')
+# Every row whose fault comes over the bus: a frame the drive sends, stops sending or
+# garbles, or an error frame (the collision, the pushed joint and the overrun streak are
+# the loop's own and stay on the host).
+BUS_ROWS = ('drive silent', 'EMCY', 'heartbeat lost', 'encoder slip', 'drive replies stale',
+            'garbage', 'CAN bus-off', 'CAN error-passive', 'CAN error-warning')
 TIMEOUT_S = 600.0
 
 

@@ -21,13 +21,11 @@ import time
 import numpy as np
 import pytest
 import yaml
-from diagnostic_msgs.msg import DiagnosticArray
-from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from tsic_ros.tools.flood import frame_bits
 
-from nodes_over_vcan import BIN, CHANNEL, KEEP_ALL, ROOT, NodesOverVcan
+from nodes_over_vcan import BIN, CHANNEL, ROOT, NodesOverVcan
 
 NODE_ID = 1
 # Out to MOVE_RAD and back, each leg a quintic of LEG_S (loop time, s): peak 1.9 rad/s.
@@ -70,32 +68,13 @@ class FloodRun(NodesOverVcan):
                                      'publish.joint_states_every': 100,
                                      'publish.torque_sensor_every': 100,
                                      'publish.external_torque_every': 100})
-        # (wall s, level, message, {key: value}) of each /diagnostics of the controller.
-        self.diagnostics = []
-        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag,
-                                      KEEP_ALL)
         self.traj_pub = self.node.create_publisher(
             JointTrajectory, '/controller/joint_trajectory', 10)
-        self.reset_client = self.node.create_client(Trigger, '/controller/reset_fault')
         self._baseline = None
-
-    def _on_diag(self, msg):
-        for status in msg.status:
-            if status.name.endswith(': controller'):
-                level = status.level
-                level = int.from_bytes(level, 'little') if isinstance(level, bytes) else level
-                self.diagnostics.append((time.monotonic(), int(level), status.message,
-                                         {kv.key: kv.value for kv in status.values}))
 
     def start_controller(self):
         super().start_controller()
         self.spin_until(lambda: len(self.states) > 5, 'the controller to run')
-
-    def latest_diagnostics(self, after_s):
-        """The first /diagnostics of the controller received after wall time `after_s`."""
-        self.spin_until(lambda: self.diagnostics and self.diagnostics[-1][0] > after_s,
-                        'a /diagnostics of the controller')
-        return self.diagnostics[-1]
 
     def move(self, what):
         """Out to MOVE_RAD and back, from the command in force (at rest at 0); returns the
@@ -152,19 +131,6 @@ class FloodRun(NodesOverVcan):
         assert out, 'tsic-flood printed no summary: stopped before it flooded?'
         return json.loads(out)
 
-    def reset_fault(self):
-        """Call ~/reset_fault; its (success, message)."""
-        self.spin_until(self.reset_client.service_is_ready, 'the reset_fault service')
-        future = self.reset_client.call_async(Trigger.Request())
-        self.spin_until(future.done, 'the reset_fault answer')
-        return future.result().success, future.result().message
-
-    def recover(self, what, timeout_s=120.0):
-        """`~/reset_fault` until it is taken, then spin until a state published after it
-        has come: states the loop published while faulted may still be on their way (a
-        slow guest), and a move timed from them would start before the reset."""
-        self.spin_until(lambda: self.reset_fault()[0], what, timeout_s=timeout_s)
-        self.spin_until(lambda: not self.states[-1]['fault'], f'a state after {what}')
 
 def tracking(states):
     """(RMSE, largest |error|) of θcmd − θl over `states`, rad."""
