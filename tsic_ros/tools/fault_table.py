@@ -265,7 +265,8 @@ def format_table(outcomes):
     for o in outcomes:
         detected = '-' if o.detected_cycles is None else str(o.detected_cycles)
         lines.append(f'{o.name:<27} {detected:>14}  {o.max_torque_after_nm:>14.3g}  '
-                     f'{o.max_command_nm:>16.3g}  {"yes" if o.recovered else "no":>9}  {o.silent_cycles:>13}  '
+                     f'{o.max_command_nm:>16.3g}  {"yes" if o.recovered else "no":>9}  '
+                     f'{o.silent_cycles:>13}  '
                      f'{o.reason or "(no fault)"}')
         if not o.recovered:
             lines.append(f'{"":<27} reset: {o.reset_answer}')
