@@ -12,7 +12,6 @@ over the bus.
 """
 
 import dataclasses
-import math
 import random
 import time
 
@@ -153,7 +152,8 @@ class VirtualDrive:
         """SYNCs run unanswered by :meth:`serve_latest`: another frame was behind them."""
         self.largest_command_nm = 0.0
         """The largest |torque| a TORQUE_CMD on the bus asked for, N·m, heard or not, before
-        the drive's own clamp: what the controller sent (a NaN is kept: it wins)."""
+        the drive's own clamp: what the controller sent (a frame carries no NaN: its torque
+        is fixed-point)."""
         self._torque_nm = 0.0
         self._since_command = 0
         self._command_wall_s = time.monotonic()
@@ -287,9 +287,7 @@ class VirtualDrive:
             self._on_period(act)
 
     def _on_command(self, cmd):
-        size = abs(cmd.torque)
-        if math.isnan(size) or size > self.largest_command_nm:
-            self.largest_command_nm = size
+        self.largest_command_nm = max(self.largest_command_nm, abs(cmd.torque))
         if self._silent:
             self.injected.commands_unheard += 1
             return

@@ -21,8 +21,10 @@ PLANT = {'drive.command_timeout_s': 0.5, 'publish_clock': False, 'publish_every'
 CONTROLLER = {'loop.mode': 'free_run', 'loop.reply_timeout_s': 0.25}
 
 
-@pytest.fixture
+@pytest.fixture(scope='module')
 def run():
+    """One plant and controller for the module (starting both takes ~27 s in the guest):
+    the plant's death first, which the controller survives, then the controller's."""
     nodes = NodesOverVcan(110 + os.getpid() % 40, 'vcan_process_faults_probe', PLANT,
                           CONTROLLER)
     try:
@@ -31,6 +33,20 @@ def run():
         yield nodes
     finally:
         nodes.close()
+
+
+def test_a_killed_plant_faults_the_controller_and_a_restarted_one_resets(run):
+    run.kill(run.procs[0])
+    run.spin_until(lambda: run.diagnostics and 'drive silent' in run.diagnostics[-1][2],
+                   'the silent-drive fault on /diagnostics')
+    ok, message = run.reset_fault()
+    assert not ok and 'the cause persists' in message
+    run.start_plant()
+    # Until the new plant answers (a reset to the fault its watchdog latched included).
+    run.recover('the reset with the new plant', timeout_s=300.0)
+    seen = len(run.states)
+    run.spin_until(lambda: len(run.states) > seen + 20, 'the joint controlled again')
+    assert not any(s['fault'] for s in run.states[seen:])
 
 
 def test_a_killed_controller_lets_the_drive_watchdog_take_the_torque_off(run):
@@ -49,17 +65,3 @@ def test_a_killed_controller_lets_the_drive_watchdog_take_the_torque_off(run):
     assert message is not None, 'no EMCY after the controller died'
     emcy = codec.decode_frame(message.arbitration_id, bytes(message.data), NODE)
     assert emcy.fault_code == FaultCode.COMMAND_TIMEOUT
-
-
-def test_a_killed_plant_faults_the_controller_and_a_restarted_one_resets(run):
-    run.kill(run.procs[0])
-    run.spin_until(lambda: run.diagnostics and 'drive silent' in run.diagnostics[-1][2],
-                   'the silent-drive fault on /diagnostics')
-    ok, message = run.reset_fault()
-    assert not ok and 'the cause persists' in message
-    run.start_plant()
-    # Until the new plant answers (a reset to the fault its watchdog latched included).
-    run.recover('the reset with the new plant', timeout_s=300.0)
-    seen = len(run.states)
-    run.spin_until(lambda: len(run.states) > seen + 20, 'the joint controlled again')
-    assert not any(s['fault'] for s in run.states[seen:])
