@@ -70,6 +70,7 @@ PORT_BASE, PORT_SPAN = 44000, 16000
 START_TIMEOUT_S = 60.0    # each process's start-up, wall s (slow host, first imports)
 STOP_TIMEOUT_S = 20.0     # SIGINT, then this long before SIGKILL
 SPIN_S = 0.05
+RESEND_S = 5.0  # a parameter request unanswered this long (wall s) is sent again
 # Start order; stopped in STOP_ORDER: the controller first (its last frames disable the
 # drive), then the recorder (it takes what is in flight) with the plant.
 NODES = ('plant', 'recorder', 'controller')
@@ -389,16 +390,26 @@ class Rig:
             self.say(f'controller at the end: {", ".join(shown)}; '
                      f'fault: {self.fault or "none"}')
 
-    def call(self, service, srv_type, request):
+    def call(self, service, srv_type, request, resend_s=None):
         """Call a service of a child once it is there; its response, or None when a stop
-        was asked for meanwhile. A node answers only once it spins."""
+        was asked for meanwhile. A node answers only once it spins.
+
+        :param resend_s: for a request that may be repeated, s without an answer before it
+            is sent again (None: once). The server may answer before it has matched the
+            client's reader; rmw then drops the response ("failed to send response").
+        """
         client = self._probe.create_client(srv_type, service)
-        state = {'future': None}
+        state = {'future': None, 'sent_s': 0.0}
 
         def answered():
-            if state['future'] is None and client.service_is_ready():
-                state['future'] = client.call_async(request)
-            return state['future'] is not None and state['future'].done()
+            future = state['future']
+            if future is not None and future.done():
+                return True
+            late = (future is not None and resend_s is not None
+                    and time.monotonic() - state['sent_s'] > resend_s)
+            if (future is None or late) and client.service_is_ready():
+                state['future'], state['sent_s'] = client.call_async(request), time.monotonic()
+            return False
 
         try:
             if not self.spin_until(answered, START_TIMEOUT_S, f'an answer of {service}'):
@@ -412,7 +423,7 @@ class Rig:
         from rcl_interfaces.srv import GetParameters
 
         return self.call(f'/{name}/get_parameters', GetParameters,
-                         GetParameters.Request(names=['use_sim_time']))
+                         GetParameters.Request(names=['use_sim_time']), resend_s=RESEND_S)
 
     def bring_up_controller(self):
         """Configure, wait until its publishers are in the graph (then the recorder, which
