@@ -13,6 +13,7 @@ import json
 import math
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -21,6 +22,7 @@ from pathlib import Path
 import pytest
 
 from tsic_ros.tools import bench, bench_io, bench_rig, bench_ros
+from tsic_ros.tools import rig as rig_tool
 
 EXE = Path(sys.executable).with_name('tsic-bench')
 SPREAD_FIGURES = ('calibration_ns', 'step_us', 'plant_step_us', 'sim_rtf', 'lockstep_hz',
@@ -317,13 +319,18 @@ def test_stop_kills_a_child_that_ignores_sigint():
     proc.stdout.close()
 
 
-def test_multicast_group_stays_on_the_host():
+def test_the_two_process_bus_stays_on_the_host_on_a_port_nobody_holds():
     for pid in (1, 0x7473, 0xffff, 0x10000, 4194304):
-        group = ipaddress.IPv6Address(bench_ros.multicast_group(pid))
+        group = ipaddress.IPv6Address(rig_tool.multicast_group(pid))
         assert group in ipaddress.IPv6Network('ff11::/16')  # interface-local scope
-    assert bench_ros.multicast_group(5) != bench_ros.multicast_group(6)
-    assert bench_ros.multicast_port(5) != bench_ros.multicast_port(6)
-    assert all(1024 < bench_ros.multicast_port(pid) < 65536 for pid in (1, 2 ** 22, 99991))
+    assert rig_tool.multicast_group(5) != rig_tool.multicast_group(6)
+    # Below the kernel's ephemeral ports, which DDS's sockets take at any moment.
+    with open('/proc/sys/net/ipv4/ip_local_port_range') as f:
+        ephemeral_low = int(f.read().split()[0])
+    assert 1024 < rig_tool.PORT_BASE < rig_tool.PORT_BASE + rig_tool.PORT_SPAN <= ephemeral_low
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as held:  # IPv4 only, no reuse
+        held.bind(('0.0.0.0', rig_tool.PORT_BASE + 7))
+        assert rig_tool.free_port(pid=7) != held.getsockname()[1]
 
 
 def test_table_in_process(capsys):

@@ -1,5 +1,6 @@
 """CanTransport over python-can's in-process ``virtual`` interface."""
 
+import socket
 import time
 import uuid
 
@@ -247,3 +248,15 @@ def test_error_frame_builds_what_socketcan_hands_up():
     assert message.is_error_frame and not message.is_extended_id
     assert message.arbitration_id == CAN_ERR_CRTL | 0x200  # CAN_ERR_CNT: counters valid
     assert list(message.data) == [0, CAN_ERR_CRTL_TX_PASSIVE, 0, 0, 0, 0, 128, 3]
+
+
+def test_a_bus_that_cannot_open_names_its_port_and_what_the_socket_said():
+    # python-can says only "could not create or configure socket" for a port in use.
+    with socket.socket(socket.AF_INET6, socket.SOCK_DGRAM) as held:  # bound without reuse
+        held.bind(('::', 0))
+        port = held.getsockname()[1]
+        with pytest.raises(TransportError) as err:
+            CanTransport('udp_multicast', 'ff11::7473:0:1', port=port)
+    message = str(err.value)
+    assert message.startswith(f'cannot open CAN bus udp_multicast:ff11::7473:0:1 (port {port}):')
+    assert 'Address already in use' in message

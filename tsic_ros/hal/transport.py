@@ -190,6 +190,27 @@ class TransportCounters(Counters):
         return values
 
 
+def open_bus(interface: str, channel: Any, **bus_kwargs: Any) -> can.BusABC:
+    """A python-can bus, its config files ignored (the same arguments open the same bus
+    on every machine).
+
+    :raises TransportError: if it cannot be opened, naming interface, channel and port,
+        and what the socket said: python-can's own message ("could not create or configure
+        socket") leaves out the OSError it comes from, such as a port in use.
+    """
+    try:
+        return can.Bus(interface=interface, channel=channel, ignore_config=True, **bus_kwargs)
+    except _CAN_ERRORS as exc:
+        where = f'{interface}:{channel}'
+        if 'port' in bus_kwargs:
+            where += f' (port {bus_kwargs["port"]})'
+        why = str(exc) or exc.__class__.__name__
+        cause = exc.__cause__
+        if cause is not None and str(cause) not in why:
+            why += f' ({cause})'
+        raise TransportError(f'cannot open CAN bus {where}: {why}') from exc
+
+
 class CanTransport:
     """A python-can bus for raw frames.
 
@@ -210,11 +231,7 @@ class CanTransport:
         self.name = f'{interface}:{channel}'
         self.counters = TransportCounters()
         self._send_timeout_s = send_timeout_s
-        try:
-            self._bus: Optional[can.BusABC] = can.Bus(
-                interface=interface, channel=channel, ignore_config=True, **bus_kwargs)
-        except _CAN_ERRORS as exc:
-            raise TransportError(f'cannot open CAN bus {self.name}: {exc}') from exc
+        self._bus: Optional[can.BusABC] = open_bus(interface, channel, **bus_kwargs)
         self._wire = None
         # udp_multicast: the frames on python-can's socket without python-can, and this
         # transport's own frames dropped (hal.udp_wire). Not where a subclass hooks the

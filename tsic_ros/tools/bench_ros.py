@@ -429,19 +429,6 @@ def _profile_rig(rig, seconds):
 
 # -- lockstep_ros_2proc_hz: plant and controller processes over udp_multicast ----------------
 
-def multicast_group(pid=None):
-    """An interface-local IPv6 group (ff11::/16) of this run: it never leaves the host."""
-    pid = os.getpid() if pid is None else pid
-    return f'ff11::7473:{(pid >> 16) & 0xffff:x}:{pid & 0xffff:x}'
-
-
-def multicast_port(pid=None):
-    """A UDP port of this run (`can.port`): on Linux the group alone does not keep two runs
-    apart, every socket bound to the port gets every group's datagrams."""
-    pid = os.getpid() if pid is None else pid
-    return 44000 + pid % 16000
-
-
 def _two_process_main(config):
     """The child of :func:`two_process_figures`: three node processes and a probe."""
     import rclpy
@@ -450,13 +437,14 @@ def _two_process_main(config):
     from rosgraph_msgs.msg import Clock
 
     from tsic_ros.config import package_share_dir
+    from tsic_ros.tools.rig import free_port, multicast_group
 
     logdir = config['logdir']
     share = package_share_dir()
     group = config.get('channel') or multicast_group()
     node_id = config['node_id']
     can = ['-p', 'can.interface:=udp_multicast', '-p', f'can.channel:={group}',
-           '-p', f'can.port:={multicast_port()}', '-p', f'can.node_id:={node_id}']
+           '-p', f'can.port:={free_port()}', '-p', f'can.node_id:={node_id}']
     rate_hz = 1000.0  # set on both command lines: one /clock period is one cycle
     out = {'channel': group, 'node_id': node_id, 'rate_hz': rate_hz}
     context = rclpy.Context()

@@ -390,13 +390,9 @@ def open_bus(interface: str, channel: str, port: int = 0):
 
     :raises TransportError: if it cannot be opened, naming interface and channel.
     """
-    import can
+    from tsic_ros.hal.transport import open_bus as open_can_bus
 
-    kwargs = {'port': port} if port else {}
-    try:
-        return can.Bus(interface=interface, channel=channel, ignore_config=True, **kwargs)
-    except (can.CanError, OSError, ValueError, TypeError, ImportError) as exc:
-        raise TransportError(f'cannot open CAN bus {interface}:{channel}: {exc}') from exc
+    return open_can_bus(interface, channel, **({'port': port} if port else {}))
 
 
 # -- the command --------------------------------------------------------------------------

@@ -66,7 +66,10 @@ from tsic_ros.exceptions import ConfigError
 
 PROG = 'tsic-rig'
 INTERFACES = ('udp_multicast', 'socketcan')
-PORT_BASE, PORT_SPAN = 44000, 16000
+# The udp_multicast ports a rig picks from: below Linux's ephemeral range (32768-60999),
+# where the kernel hands ports to every DDS participant's sockets: a port picked free there
+# could be taken before python-can binds it (a clean-clone CI lost a bench run so).
+PORT_BASE, PORT_SPAN = 25000, 7700
 START_TIMEOUT_S = 60.0    # each process's start-up, wall s (slow host, first imports)
 STOP_TIMEOUT_S = 20.0     # SIGINT, then this long before SIGKILL
 SPIN_S = 0.05
