@@ -436,24 +436,82 @@ class Rig:
         :returns: False if a stop was asked for meanwhile
         :raises RigFailed: a transition failed (the controller's log says why)
         """
-        from lifecycle_msgs.msg import Transition
-        from lifecycle_msgs.srv import ChangeState
+        from lifecycle_msgs.msg import State, Transition
 
         from tsic_ros.nodes.sample_publisher import PUBLISHED
 
-        for transition, label in ((Transition.TRANSITION_CONFIGURE, 'configure'),
-                                  (Transition.TRANSITION_ACTIVATE, 'activate')):
+        for transition, label, goal in (
+                (Transition.TRANSITION_CONFIGURE, 'configure', State.PRIMARY_STATE_INACTIVE),
+                (Transition.TRANSITION_ACTIVATE, 'activate', State.PRIMARY_STATE_ACTIVE)):
             if transition == Transition.TRANSITION_ACTIVATE and not self.spin_until(
                     lambda: all(self._probe.count_publishers(t) > 0 for t in PUBLISHED),
                     START_TIMEOUT_S, "the controller's publishers"):
                 return False
-            response = self.call('/controller/change_state', ChangeState,
-                                 ChangeState.Request(transition=Transition(id=transition)))
-            if response is None:
+            done = self.change_state(transition, goal)
+            if done is None:
                 return False
-            if not response.success:
+            if not done:
                 raise RigFailed(f'the controller did not {label} (its log above says why)')
         return True
+
+    def change_state(self, transition, goal):
+        """The controller through one lifecycle transition: True once it is in state `goal`,
+        False if it refused, None when a stop was asked for meanwhile.
+
+        A lost answer is not followed by the same request, blindly: a configure that ran but
+        whose answer rmw dropped (as it does a get_parameters', see :meth:`call`) would then
+        fail as a transition from the wrong state. After RESEND_S without an answer, or on a
+        refusal, `get_state` tells: in `goal`, it went through; still where it started, the
+        lost transition is sent again; between states, it is waited for.
+
+        :raises RigFailed: not in `goal` within START_TIMEOUT_S
+        """
+        from lifecycle_msgs.msg import Transition
+        from lifecycle_msgs.srv import ChangeState
+
+        request = ChangeState.Request(transition=Transition(id=transition))
+        client = self._probe.create_client(ChangeState, '/controller/change_state')
+        deadline = time.monotonic() + START_TIMEOUT_S
+        try:
+            start = self.lifecycle_state()
+            if start is None:
+                return None
+            future = None
+            while time.monotonic() < deadline:
+                if future is None:
+                    if not self.spin_until(client.service_is_ready, START_TIMEOUT_S,
+                                           '/controller/change_state'):
+                        return None
+                    future = client.call_async(request)
+                sent_s = time.monotonic()
+                if not self.spin_until(
+                        lambda: future.done() or time.monotonic() - sent_s > RESEND_S,
+                        START_TIMEOUT_S, 'an answer of /controller/change_state'):
+                    return None
+                if future.done() and future.result().success:
+                    return True
+                now = self.lifecycle_state()
+                if now is None:
+                    return None
+                if now == goal:
+                    return True
+                if future.done():
+                    return False  # refused, and not in `goal`
+                if now == start:
+                    future = None  # its answer, or the request itself, was lost
+            raise RigFailed(f'timed out after {START_TIMEOUT_S:g} s waiting for the '
+                            f'controller to reach lifecycle state {goal}')
+        finally:
+            self._probe.destroy_client(client)
+
+    def lifecycle_state(self):
+        """The controller's lifecycle state id (lifecycle_msgs/State), None when a stop was
+        asked for meanwhile."""
+        from lifecycle_msgs.srv import GetState
+
+        response = self.call('/controller/get_state', GetState, GetState.Request(),
+                             resend_s=RESEND_S)
+        return None if response is None else response.current_state.id
 
     def spin_until(self, condition, timeout_s, what):
         deadline = time.monotonic() + timeout_s
