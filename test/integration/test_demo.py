@@ -15,7 +15,9 @@ def test_demo_records_analyses_and_bags_open_in_rosbags(tmp_path):
     env = dict(os.environ, ROS_DOMAIN_ID=str(20 + os.getpid() % 50))
     proc = subprocess.run([os.path.join(BIN, 'tsic-demo'), '--out', str(tmp_path)],
                           capture_output=True, text=True, timeout=600, env=env)
-    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    # Why first (stderr's end): a CI log shows the start of a long failure.
+    assert proc.returncode == 0, (f'exit {proc.returncode}\n' + proc.stderr[-3000:]
+                                  + '\n-- stdout:\n' + proc.stdout[-3000:])
     assert 'Traceback' not in proc.stderr
     out = proc.stdout
     assert '== tracking' in out and 'tracking RMSE' in out
