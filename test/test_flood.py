@@ -17,11 +17,11 @@ import time
 import can
 import pytest
 
-from tsic_ros.hal import codec
+from tsic_ros.hal import codec, e2e
 from tsic_ros.hal.codec import Kind
 from tsic_ros.tools import flood as flood_tool
 from tsic_ros.tools import rig as rig_tool
-from tsic_ros.tools.flood import (FloodConfig, FrameSource, flood, frame_bits,
+from tsic_ros.tools.flood import (FloodConfig, FrameSource, SyncClock, flood, frame_bits,
                                   mean_frame_bits, nominal_rate_hz)
 
 FLOOD = os.path.join(os.path.dirname(sys.executable), 'tsic-flood')
@@ -249,6 +249,73 @@ def test_a_cyclic_flood_on_the_virtual_bus_sends_the_sequence():
     assert 0.5 * result.frames_sent <= len(got) <= result.frames_sent + len(sequence)
 
 
+# -- loop time (SYNCs on a virtual bus) ---------------------------------------------------
+
+def _sync(counter):
+    return can.Message(arbitration_id=codec.SYNC_ID, is_extended_id=False,
+                       data=e2e.protect(codec.SYNC_ID, codec.encode_sync(counter)))
+
+
+@pytest.fixture
+def loop_bus():
+    """(the flooder's bus, the loop's) on a virtual channel of their own."""
+    channel = f'tsic-sync-{os.getpid()}-{time.monotonic_ns()}'
+    flooder = can.Bus(interface='virtual', channel=channel, ignore_config=True)
+    loop = can.Bus(interface='virtual', channel=channel, ignore_config=True)
+    yield flooder, loop
+    flooder.shutdown()
+    loop.shutdown()
+
+
+def test_loop_time_counts_the_syncs_read_and_no_forged_one(loop_bus):
+    flooder, loop = loop_bus
+    loop.send(_sync(0))  # before the clock: not counted
+    clock = SyncClock(flooder, 1e-3, idle_s=0.01)
+    forged = bytearray(_sync(1).data)
+    forged[-1] ^= 0x01
+    for msg in (_sync(1), _sync(2),
+                can.Message(arbitration_id=codec.SYNC_ID, data=forged, is_extended_id=False),
+                can.Message(arbitration_id=codec.SYNC_ID, data=bytes(8), is_extended_id=False),
+                can.Message(arbitration_id=codec.feedback_id(1), data=bytes(8),
+                            is_extended_id=False),
+                _sync(3)):
+        loop.send(msg)
+    assert clock() == pytest.approx(3e-3)
+    assert clock.syncs == 3
+
+
+def test_a_loop_time_sleep_waits_for_its_syncs_or_an_idle_bus(loop_bus):
+    flooder, loop = loop_bus
+    clock = SyncClock(flooder, 1e-3, idle_s=0.01)
+    for k in range(5):
+        loop.send(_sync(k))
+    clock.sleep(2e-3)
+    assert clock.syncs == 2  # no further than its two periods
+    clock.sleep(0.0)
+    assert clock.syncs == 3  # at least one
+    assert clock() == pytest.approx(5e-3)
+    clock.sleep(1e-3)  # nothing comes: back after idle_s
+    assert clock.syncs == 5
+
+
+def test_a_flood_in_loop_time_carries_the_load_per_period_whatever_the_loops_pace(loop_bus):
+    flooder, loop = loop_bus
+    clock = SyncClock(flooder, 1e-3, idle_s=0.01)
+    counter = iter(range(1 << 30))
+
+    def a_period(seconds):  # the loop: one SYNC whenever the flooder waits, any wall pace
+        loop.send(_sync(next(counter) & 0xFF))
+        clock.sleep(seconds)
+
+    config = FloodConfig(load=0.1, duration_s=0.5, seed=4)
+    result = flood(flooder, config, clock=clock, sleep=a_period)
+    assert result.clock == 'sync'
+    assert result.elapsed_s == pytest.approx(0.5)
+    # 10 % of 1 Mbit/s: ~0.92 frames a 1 ms period, on loop time
+    assert result.frames_sent == pytest.approx(config.nominal_rate_hz * 0.5, rel=0.1)
+    assert 'in loop time' in flood_tool.format_summary(result)
+
+
 # -- the command line --------------------------------------------------------------------
 
 @pytest.mark.parametrize('argv, option', [
@@ -266,6 +333,8 @@ def test_a_cyclic_flood_on_the_virtual_bus_sends_the_sequence():
     (['--interface', 'udp_multicast', '--channel', 'ff02::1'], '--channel'),
     (['--interface', 'udp_multicast', '--channel', '239.0.0.1'], '--channel'),
     (['--port', '5000'], '--port'),
+    (['--sync-period-s', '0'], '--sync-period-s'),
+    (['--sync-period-s', '0.001', '--cyclic'], '--sync-period-s'),
     (['--unknown'], '--unknown'),
 ])
 def test_bad_input_is_one_line_naming_the_option_and_exit_2(capsys, argv, option):

@@ -2,7 +2,8 @@
 
     tsic-flood [--interface socketcan|udp_multicast|virtual] [--channel CH] [--port P]
                [--load FRACTION] [--bitrate BIT/S] [--duration-s S]
-               [--own-ids FRACTION] [--node-id N] [--seed N] [--cyclic] [--json]
+               [--own-ids FRACTION] [--node-id N] [--seed N] [--cyclic | --sync-period-s S]
+               [--json]
 
 A share `--own-ids` of the frames is on the contract's own ids of node `--node-id` (SYNC,
 FEEDBACK, TORQUE_SENSOR, TORQUE_CMD, DRIVE_STATUS, EMCY, one of them at random) with a
@@ -22,6 +23,13 @@ achieved: frames sent, rate, load against the bitrate, send failures.
 vcan and udp_multicast have no bitrate and no arbitration: the load is then what a real
 bus at `--bitrate` would carry, and a sender that cannot keep up (`--load 1` in the QEMU
 guest) sends back to back, as fast as it can; the achieved rate says how fast that was.
+
+`--sync-period-s S` paces the flood in loop time instead of wall time: each SYNC the
+flooder reads on the bus (id 0x080, its CRC right: not a forged one) is S seconds of
+schedule, and `--duration-s` and the summary's rates are in that time too
+(:class:`SyncClock`). A loop in lockstep with a slow plant (the QEMU guest's runs tens of
+cycles per wall second) then carries the load a real bus carries per period, whatever its
+rate, and however that rate changes during the flood.
 
 `--cyclic` hands the flood to python-can's cyclic tasks instead (:func:`flood_cyclic`):
 the first CYCLIC_SEQUENCE frames of the seed, sent over and over at the load's rate. On
@@ -47,13 +55,14 @@ from typing import Dict, Iterator, NamedTuple, Tuple
 
 from tsic_ros.console import ArgumentParser, EXIT_INTERRUPTED, run_cli
 from tsic_ros.exceptions import TransportError
-from tsic_ros.hal import codec
+from tsic_ros.hal import codec, e2e
 from tsic_ros.hal.codec import Kind
 
 __all__ = ['CYCLIC_SEQUENCE', 'CyclicTask', 'DEFAULT_BITRATE', 'FloodConfig', 'FloodFrame',
-           'FloodResult', 'FrameSource', 'INTERFACES', 'MAX_BACKLOG_S', 'PROG', 'TICK_S',
-           'cyclic_plan', 'flood', 'flood_cyclic', 'format_summary', 'frame_bits', 'main',
-           'mean_frame_bits', 'nominal_rate_hz', 'open_bus', 'own_frame_ids', 'parse_args']
+           'FloodResult', 'FrameSource', 'INTERFACES', 'MAX_BACKLOG_S', 'PROG', 'SyncClock',
+           'TICK_S', 'cyclic_plan', 'flood', 'flood_cyclic', 'format_summary', 'frame_bits',
+           'main', 'mean_frame_bits', 'nominal_rate_hz', 'open_bus', 'own_frame_ids',
+           'parse_args']
 
 PROG = 'tsic-flood'
 INTERFACES = ('socketcan', 'udp_multicast', 'virtual')
@@ -207,6 +216,9 @@ class FloodResult:
     sender: str = 'python'
     """'python' (paced here) or 'cyclic' (python-can's cyclic tasks: the kernel's on
     socketcan); a cyclic flood counts its schedule, not what the bus took."""
+    clock: str = 'wall'
+    """What `elapsed_s` and the rates are counted in: 'wall' s, or 'sync' (loop time:
+    the SYNCs read, :class:`SyncClock`)."""
 
     @property
     def rate_hz(self) -> float:
@@ -235,10 +247,65 @@ def format_summary(result: FloodResult) -> str:
         line += f', {r.skipped_s:.3f} s of schedule skipped after stalls'
     if r.sender != 'python':
         line += f', sent by {r.sender} tasks (the schedule: refusals are not known)'
+    if r.clock == 'sync':
+        line += ', in loop time (s of SYNCs read)'
     return line + (', interrupted' if r.interrupted else '')
 
 
 # -- the flood ----------------------------------------------------------------------------
+
+class SyncClock:
+    """Loop time read off the bus: `period_s` for each SYNC (id 0x080, DLC 2, its E2E CRC
+    right, so that a flood's forged SYNCs do not count but 1 in 256) read from `bus`. A
+    clock for :func:`flood` (`clock=c, sleep=c.sleep`). What the bus held before is dropped.
+    On socketcan the kernel passes the SYNC id only; on the other interfaces every frame is
+    read here (python-can would filter them itself, and its `recv(0)` returns None at the
+    first frame it drops, with more waiting).
+
+    :param bus: an open :class:`can.BusABC` (the flooder's own: it reads what others send)
+    :param period_s: loop time per SYNC, s (the loop's period: 1e-3 at 1 kHz)
+    :param idle_s: wall s a sleep waits for a SYNC before it returns anyway
+    """
+
+    name = 'sync'
+
+    def __init__(self, bus, period_s: float, idle_s: float = 0.1) -> None:
+        self.syncs = 0
+        """SYNCs read so far."""
+        self._bus = bus
+        self._period_s = period_s
+        self._idle_s = idle_s
+        from can.interfaces.socketcan import SocketcanBus
+
+        if isinstance(bus, SocketcanBus):
+            bus.set_filters([{'can_id': codec.SYNC_ID, 'can_mask': 0x7FF, 'extended': False}])
+        while bus.recv(0.0) is not None:
+            pass
+
+    def _read(self, timeout_s: float) -> bool:
+        """One frame off the bus (False: none within `timeout_s`), counted if a SYNC."""
+        msg = self._bus.recv(timeout_s)
+        if msg is None:
+            return False
+        data = msg.data
+        if (msg.arbitration_id == codec.SYNC_ID and not msg.is_extended_id
+                and len(data) == codec.DLC[Kind.SYNC] and e2e.valid(codec.SYNC_ID, data)):
+            self.syncs += 1
+        return True
+
+    def __call__(self) -> float:
+        """Loop time now, s: every SYNC waiting on the bus read first."""
+        while self._read(0.0):
+            pass
+        return self.syncs * self._period_s
+
+    def sleep(self, seconds: float) -> None:
+        """Until `seconds` of loop time (at least one SYNC) has passed, or `idle_s` of wall
+        time without a frame."""
+        target = self.syncs + max(1, math.ceil(seconds / self._period_s - 1e-9))
+        while self.syncs < target and self._read(self._idle_s):
+            pass
+
 
 def flood(bus, config: FloodConfig, clock=time.monotonic, sleep=time.sleep) -> FloodResult:
     """Send `config`'s frames on the python-can `bus` for `config.duration_s`, paced.
@@ -249,7 +316,8 @@ def flood(bus, config: FloodConfig, clock=time.monotonic, sleep=time.sleep) -> F
     A KeyboardInterrupt ends the flood early (`interrupted`).
 
     :param bus: an open :class:`can.BusABC`
-    :param clock: s, monotonic; :param sleep: callable(s) (both injectable for tests)
+    :param clock: s, monotonic (its `name`, if any, goes into the result: 'sync' for a
+        :class:`SyncClock`); :param sleep: callable(s)
     """
     import can
 
@@ -301,7 +369,7 @@ def flood(bus, config: FloodConfig, clock=time.monotonic, sleep=time.sleep) -> F
                        bits_sent=bits, elapsed_s=max(0.0, min(now, end) - t0),
                        skipped_s=skipped_s, bitrate=config.bitrate,
                        target_load=config.load, target_rate_hz=config.nominal_rate_hz,
-                       interrupted=interrupted)
+                       interrupted=interrupted, clock=getattr(clock, 'name', 'wall'))
 
 
 class CyclicTask(NamedTuple):
@@ -430,7 +498,8 @@ def build_parser():
     p.add_argument('--bitrate', type=_number(10_000, 8_000_000, integer=True),
                    default=DEFAULT_BITRATE, help='bit/s (default %(default)s)')
     p.add_argument('--duration-s', type=_number(0.0, 86400.0, low_open=True), default=5.0,
-                   help='how long to flood, s (default %(default)s)')
+                   help='how long to flood, s (loop time with --sync-period-s; default '
+                        '%(default)s)')
     p.add_argument('--own-ids', type=_number(0.0, 1.0), default=0.5,
                    help="share of frames on the node's contract ids, 0..1 "
                         '(default %(default)s)')
@@ -442,6 +511,9 @@ def build_parser():
     p.add_argument('--cyclic', action='store_true',
                    help="python-can's cyclic tasks send the flood (socketcan: the kernel's "
                         'broadcast manager), not Python paced here')
+    p.add_argument('--sync-period-s', type=_number(0.0, 1.0, low_open=True), metavar='S',
+                   help='pace in loop time: S s of schedule per SYNC read on the bus '
+                        '(default: the wall clock)')
     p.add_argument('--json', action='store_true', help='the summary as JSON on stdout')
     return p
 
@@ -461,6 +533,9 @@ def parse_args(argv=None):
                     'the host')
     elif args.port is not None:
         p.error('argument --port: only for udp_multicast')
+    if args.cyclic and args.sync_period_s is not None:
+        p.error('argument --sync-period-s: not with --cyclic (the kernel paces a cyclic '
+                'flood on its own clock)')
     if args.channel is None:
         args.channel = 'vcan0' if args.interface == 'socketcan' else 'tsic0'
     return args
@@ -472,7 +547,13 @@ def _main(argv):
                          own_ids=args.own_ids, node_id=args.node_id, seed=args.seed)
     bus = open_bus(args.interface, args.channel, args.port or 0)
     try:
-        result = (flood_cyclic if args.cyclic else flood)(bus, config)
+        if args.cyclic:
+            result = flood_cyclic(bus, config)
+        elif args.sync_period_s is not None:
+            clock = SyncClock(bus, args.sync_period_s)
+            result = flood(bus, config, clock=clock, sleep=clock.sleep)
+        else:
+            result = flood(bus, config)
     finally:
         bus.shutdown()
     if args.json:

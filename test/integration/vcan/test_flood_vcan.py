@@ -2,10 +2,12 @@
 item 8): plant and controller as processes, `tsic-flood` as another.
 
 The controller runs in lockstep (`free_run`), as in test_loop_vcan: the guest's loop
-runs some tens of cycles per wall second, so a flood paced on the wall clock is many
-frames per loop cycle here (a real 1 kHz loop sees ~0.9 at 10 % of 1 Mbit/s); the test
-prints the ratio. A move of the joint (out and back) runs three times at 10 %: without
-the flood, during it, after it. Then the bus at 100 %: vcan has no bitrate, so a token
+runs some tens of cycles per wall second, so a flood paced on the wall clock would be many
+frames per loop cycle here. The 10 % flood is paced in loop time instead (`tsic-flood
+--sync-period-s 0.001`: a SYNC read is 1 ms of schedule), so that it is what a real 1 kHz
+loop sees, ~0.9 frames a cycle, however fast the guest's loop runs; the test prints the
+ratio. A move of the joint (out and back) runs three times at 10 %: without the flood,
+during it, after it. Then the bus at 100 %: vcan has no bitrate, so a token
 bucket (`tc`'s tbf, :class:`ShapedBus`) gives vcan0 the capacity of a 1 Mbit/s bus in
 loop time, and the flooder offers more than that; the joint must fault and recover.
 
@@ -36,7 +38,8 @@ LEG_S = 0.1
 # SETTLE_S after its end (the joint in position again).
 LEAD_S = 0.05
 SETTLE_S = 0.05
-# The flood's own cap, wall s; the test ends it (SIGINT) once the move it covers is over.
+# The flood's own cap, s (loop time when paced by SYNC); the test ends it (SIGINT) once the
+# move it covers is over.
 FLOOD_CAP_S = 120.0
 FLOOD_SEED = 8
 # The full-load flood, wall s (its own --duration-s).
@@ -105,14 +108,16 @@ class FloodRun(NodesOverVcan):
         return self._baseline
 
     def flood(self, load, bitrate=1_000_000, own_ids=0.5, duration_s=FLOOD_CAP_S,
-              cyclic=False):
+              cyclic=False, sync_period_s=None):
         """Start `tsic-flood` on the bus (its JSON summary on stdout); `cyclic`: the
-        kernel sends it."""
+        kernel sends it; `sync_period_s`: paced in loop time."""
         proc = subprocess.Popen(
             [os.path.join(BIN, 'tsic-flood'), '--interface', 'socketcan', '--channel',
              CHANNEL, '--load', str(load), '--bitrate', str(bitrate), '--own-ids',
              str(own_ids), '--node-id', str(NODE_ID), '--duration-s', str(duration_s),
-             '--seed', str(FLOOD_SEED), '--json'] + ['--cyclic'] * cyclic, env=self.env,
+             '--seed', str(FLOOD_SEED), '--json'] + ['--cyclic'] * cyclic
+            + ['--sync-period-s', str(sync_period_s)] * (sync_period_s is not None),
+            env=self.env,
             cwd=ROOT, stdout=subprocess.PIPE, text=True)
         self.procs.append(proc)
         return proc
@@ -179,8 +184,10 @@ def loop_rate_hz(states, wall_s):
 
 def describe_flood(summary, cycles, wall_s):
     """One line: what the flooder achieved, and the loop's `cycles` in `wall_s` under it."""
+    unit = 'loop s' if summary['clock'] == 'sync' else 's'
     return (f'{summary["frames_sent"]} frames ({summary["own_frames"]} own) in '
-            f'{summary["elapsed_s"]:.1f} s: {summary["rate_hz"]:.0f} frames/s (target '
+            f'{summary["elapsed_s"]:.1f} {unit}: {summary["rate_hz"]:.0f} frames/{unit} '
+            f'(target '
             f'{summary["target_rate_hz"]:.0f}), load {100 * summary["load"]:.1f} % of '
             f'{summary["bitrate"] / 1e3:g} kbit/s, {summary["send_failures"]} send failures, '
             f'{summary["skipped_s"]:.2f} s skipped; loop {cycles / wall_s:.0f} cycles/s under '
@@ -188,7 +195,10 @@ def describe_flood(summary, cycles, wall_s):
 
 
 def frames_per_cycle(summary, cycles, wall_s):
-    """The flood's frames per loop cycle: its rate over the loop's under it."""
+    """The flood's frames per loop cycle: its rate over the loop's under it (a flood paced
+    by SYNC counts its rate in loop time, 1 ms a cycle)."""
+    if summary['clock'] == 'sync':
+        return summary['rate_hz'] * 1e-3
     return summary['rate_hz'] * wall_s / max(cycles, 1)
 
 
@@ -201,17 +211,18 @@ def link_figures(values):
 def test_a_10_percent_flood_is_counted_and_the_joint_tracks_through_it(run):
     """10 % of a 1 Mbit/s bus in loop time: 0.9 frames per 1 ms cycle, as on a real bus.
 
-    In lockstep the bus load that matters is per control period; the guest's loop runs
-    R cycles per wall second, so the flooder's bitrate is R/1000 of 1 Mbit/s. (At 10 % of
-    1 Mbit/s on the wall clock, ~900 frames/s, 20 frames a cycle here, the guest's plant
-    and controller could not read the bus fast enough: the loop fell to ~1 cycle/s.)
+    In lockstep the bus load that matters is per control period, so the flooder keeps its
+    schedule on the SYNCs it reads (1 ms each). (At 10 % of 1 Mbit/s on the wall clock,
+    ~900 frames/s, 20 frames a cycle here, the guest's plant and controller could not read
+    the bus fast enough: the loop fell to ~1 cycle/s. A wall-clock rate scaled to the loop's
+    rate before the flood gave 0.46 frames a cycle once, when the guest's loop then ran
+    twice as fast as before it: the host's load had changed.)
     """
     tau_max = float(controller_control()['tau_m_max_nm'])
     without, rate = run.baseline()
-    bitrate = max(10_000, int(round(1e6 * rate / 1e3, -3)))
     before = run.latest_diagnostics(time.monotonic())
     base = flood_seen(before[3])
-    proc = run.flood(0.1, bitrate)
+    proc = run.flood(0.1, sync_period_s=1e-3)
     try:
         # The move once the controller has seen the flood (a bad frame counted).
         flood_wall = time.monotonic()
@@ -248,9 +259,9 @@ def test_a_10_percent_flood_is_counted_and_the_joint_tracks_through_it(run):
     assert not faults, f'faulted: {run.diagnostics[-1][2]}'
     assert levels <= {0, 1}, [m for _, lv, m, _ in run.diagnostics if lv > 1]
     assert summary['send_failures'] == 0
-    # What the flooder achieves depends on the guest's load (on a busy host it skipped
-    # half its schedule: stalls beyond 0.1 s); what matters is the frames per loop cycle.
-    # A real 1 kHz loop sees 0.9 a cycle; the guest's loop slows under the flood, so more.
+    # A real 1 kHz loop sees 0.9 a cycle. A guest too slow to send them (on a busy host a
+    # wall-paced flooder skipped half its schedule) would show here.
+    assert summary['clock'] == 'sync'
     assert frames_per_cycle(summary, flood_cycles, flood_wall) > 0.5
     # Every frame the flood sent was read and counted as not believed (a few of the own
     # ids may pass as what they claim; before the E2E protection far more would).
@@ -314,12 +325,12 @@ class ShapedBus:
 
 
 def test_a_flood_past_the_bus_capacity_faults_the_joint_and_it_recovers(run):
-    """100 %: a bus that carries no more than 1 Mbit/s in loop time (as the 10 % flood is
-    scaled), and a flood of 1 Mbit/s on the wall clock, sent by the kernel (`--cyclic`:
-    Python in the guest sends ~300 frames/s, about the bus's capacity, and the nodes lost
-    only a few of their frames to it). As on a real interface whose transmit
-    queue a flooding process keeps full, the nodes' own frames are lost with the flood's,
-    replies go missing, and the controller must fault (`drive silent` or stale; the
+    """100 %: a bus that carries no more than 1 Mbit/s in loop time (the 10 % flood's bus)
+    at the loop's rate before the flood, and a flood of 1 Mbit/s on the wall clock, sent by
+    the kernel (`--cyclic`: Python in the guest sends ~300 frames/s, about the bus's
+    capacity, and the nodes lost only a few of their frames to it). As on a real interface
+    whose transmit queue a flooding process keeps full, the nodes' own frames are lost with
+    the flood's, replies go missing, and the controller must fault (`drive silent` or stale; the
     drive's watchdog, which misses the torque commands, may name it first), hold the
     torque at zero while faulted, keep publishing the joint, and, once the flood is over,
     leave the fault by `~/reset_fault` and track as before on the same vcan.
