@@ -17,6 +17,7 @@ import time
 import can
 import pytest
 
+from tsic_ros.exceptions import TransportError
 from tsic_ros.hal import codec, e2e
 from tsic_ros.hal.codec import Kind
 from tsic_ros.tools import flood as flood_tool
@@ -296,6 +297,17 @@ def test_a_loop_time_sleep_waits_for_its_syncs_or_an_idle_bus(loop_bus):
     assert clock() == pytest.approx(5e-3)
     clock.sleep(1e-3)  # nothing comes: back after idle_s
     assert clock.syncs == 5
+
+
+def test_a_bus_that_cannot_be_read_for_syncs_says_so():
+    class Unreadable:  # a fake of the one layer: python-can's bus
+        channel_info = 'socketcan channel "vcan9"'
+
+        def recv(self, timeout=None):
+            raise can.CanOperationError('Network is down')
+
+    with pytest.raises(TransportError, match='vcan9.*cannot read the SYNCs.*Network is down'):
+        SyncClock(Unreadable(), 1e-3)
 
 
 def test_a_flood_in_loop_time_carries_the_load_per_period_whatever_the_loops_pace(loop_bus):

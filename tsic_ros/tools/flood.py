@@ -265,6 +265,7 @@ class SyncClock:
     :param bus: an open :class:`can.BusABC` (the flooder's own: it reads what others send)
     :param period_s: loop time per SYNC, s (the loop's period: 1e-3 at 1 kHz)
     :param idle_s: wall s a sleep waits for a SYNC before it returns anyway
+    :raises TransportError: (from every method) if the bus cannot be read
     """
 
     name = 'sync'
@@ -279,12 +280,21 @@ class SyncClock:
 
         if isinstance(bus, SocketcanBus):
             bus.set_filters([{'can_id': codec.SYNC_ID, 'can_mask': 0x7FF, 'extended': False}])
-        while bus.recv(0.0) is not None:
+        while self._recv(0.0) is not None:
             pass
+
+    def _recv(self, timeout_s: float):
+        import can
+
+        try:
+            return self._bus.recv(timeout_s)
+        except (can.CanError, OSError) as exc:
+            raise TransportError(f'{self._bus.channel_info}: cannot read the SYNCs that pace '
+                                 f'the flood: {exc}') from exc
 
     def _read(self, timeout_s: float) -> bool:
         """One frame off the bus (False: none within `timeout_s`), counted if a SYNC."""
-        msg = self._bus.recv(timeout_s)
+        msg = self._recv(timeout_s)
         if msg is None:
             return False
         data = msg.data
