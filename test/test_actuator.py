@@ -217,14 +217,6 @@ def test_adaptive_stepping_is_as_accurate_as_ten_substeps():
     assert max_rel_diff(run_substeps(10, stepping='adaptive'), fine) < 2e-4
 
 
-def no_substeps(a):
-    """Make `a` fail on any sub-stepped period."""
-    def refuse(*args):
-        raise AssertionError('sub-stepped')
-    a._substeps = refuse
-    return a
-
-
 def state(a):
     return (a.theta_m_rad, a.omega_m_rad_s, a.theta_l_rad, a.omega_l_rad_s)
 
@@ -245,9 +237,9 @@ def test_an_exact_period_equals_four_exact_quarter_periods(case):
         a.omega_l_rad_s = 0.3
         a.theta_m_rad = a.params.n * (a.theta_l_rad + e0)
         a.omega_m_rad_s = a.params.n * (a.omega_l_rad_s + de0)
-        no_substeps(a)
         for _ in range(periods):
             a.step(0.002)
+        assert a.substepped == 0
         runs.append(a)
     (whole, quarters) = runs
     assert state(whole) == pytest.approx(state(quarters), rel=1e-9, abs=1e-14)
@@ -261,11 +253,12 @@ def test_an_exact_period_equals_four_exact_quarter_periods(case):
 
 
 def test_exact_free_step_is_the_parabola_of_constant_torque():
-    a = no_substeps(actuator(backlash_arcmin=600.0, **NO_FRICTION))
+    a = actuator(backlash_arcmin=600.0, **NO_FRICTION)
     w0, tau = 2.0, 1e-4
     a.omega_m_rad_s = w0
     for _ in range(50):  # the motor crosses part of its (wide) gap; the link stays
         a.step(tau)
+    assert a.substepped == 0
     t = 50 * TS
     assert a.theta_m_rad == pytest.approx(w0 * t + 0.5 * tau / a.params.jm_kgm2 * t * t,
                                           rel=1e-12)
@@ -281,11 +274,10 @@ def test_engagement_within_a_period_matches_fine_substeps():
         a = actuator(**params, **NO_FRICTION)
         a.theta_m_rad = a.params.n * (half_b - 2e-5)
         a.omega_m_rad_s = a.params.n * 0.5
-        if not params:
-            no_substeps(a)
         a.step(0.0)
         runs.append(a)
     exact, fine = runs
+    assert (exact.substepped, fine.substepped) == (0, 1)
     assert exact.ground_truth().engaged and exact.tau_s_nm > 0.0
     assert state(exact) == pytest.approx(state(fine), rel=1e-4, abs=1e-9)
     assert exact.tau_s_nm == pytest.approx(fine.tau_s_nm, rel=1e-3)

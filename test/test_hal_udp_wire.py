@@ -39,24 +39,15 @@ def raw(group_port):
 
 
 def test_the_datagram_is_the_one_python_can_sends():
-    sent = []
-
-    class Recorder:
-        def sendto(self, blob, _flags, _destination):
-            sent.append(blob)
-
-    wire = udp_wire.UdpWire.__new__(udp_wire.UdpWire)
-    wire._sock, wire._destination, wire._own = Recorder(), ('ff11::1', 1), {}
     for arbitration_id, data in ((0x80, b'\x07'), (0x181, bytes(range(8))), (0x7FF, b''),
                                  (0x5, b'\xff' * 3)):
-        wire.send(arbitration_id, data)
         message = can.Message(arbitration_id=arbitration_id, data=data, is_extended_id=False)
-        assert sent[-1] == pack_message(message)
+        assert udp_wire.pack(arbitration_id, data) == pack_message(message)
 
 
 def test_frames_go_both_ways_and_own_frames_are_not_echoed(pair):
     a, b = pair
-    assert a._wire is not None and b._wire is not None
+    assert a.wire is not None and b.wire is not None
     a.send(0x181, b'\x01\x02\x03\x04\x05\x06\x07\x08')
     a.send(0x080, b'\x07')
     first, second = b.recv(1.0), b.recv(1.0)
@@ -64,7 +55,7 @@ def test_frames_go_both_ways_and_own_frames_are_not_echoed(pair):
     assert (second.arbitration_id, second.data) == (0x080, b'\x07')
     assert isinstance(first.data, bytes) and first.timestamp > 0
     assert a.recv(0.05) is None  # its own two came back to its socket and were dropped
-    assert a._wire.own_dropped == 2
+    assert a.wire.own_dropped == 2 and a.wire.own_pending == 0
     assert (a.counters.tx, a.counters.rx, b.counters.tx, b.counters.rx) == (2, 0, 0, 2)
     b.send(0x080, b'\x07')  # the same bytes from another process's socket: not own
     assert a.recv(1.0).data == b'\x07'
@@ -117,11 +108,9 @@ def test_what_the_wire_cannot_send_python_can_refuses(pair):
 
 def test_own_frames_that_never_come_back_are_forgotten(pair):
     a, _ = pair
-    wire = a._wire
-    for k in range(udp_wire.OWN_PENDING_MAX + 10):
-        wire._own[bytes([k & 0xFF, k >> 8])] = 1  # sent, and lost before they came back
-    a.send(0x080, b'\x01')
-    assert len(wire._own) <= udp_wire.OWN_PENDING_MAX
+    for k in range(udp_wire.OWN_PENDING_MAX + 10):  # none received back: never read
+        a.send(0x080, bytes([k & 0xFF]))
+    assert 0 < a.wire.own_pending <= udp_wire.OWN_PENDING_MAX
 
 
 def test_a_transport_with_filters_or_hooks_goes_through_python_can(group_port):
@@ -132,10 +121,10 @@ def test_a_transport_with_filters_or_hooks_goes_through_python_can(group_port):
             return super()._recv_backend(timeout_s)
 
     with Hooked('udp_multicast', group, port=port) as hooked:
-        assert hooked._wire is None
+        assert hooked.wire is None
     with CanTransport('udp_multicast', group, port=port,
                       can_filters=[{'can_id': 0x80, 'can_mask': 0x7FF}]) as filtered:
-        assert filtered._wire is None
+        assert filtered.wire is None
 
 
 def test_close_is_idempotent(group_port):

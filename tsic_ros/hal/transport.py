@@ -245,6 +245,13 @@ class CanTransport:
                 self.close()
                 raise TransportError(f'cannot open CAN bus {self.name}: {exc}') from exc
 
+    @property
+    def wire(self) -> Optional['udp_wire.UdpWire']:
+        """The lean udp_multicast wire this transport reads and writes on python-can's
+        socket (:mod:`~tsic_ros.hal.udp_wire`), or None: python-can's own path (another
+        interface, receive filters, or a subclass's backend hooks)."""
+        return self._wire
+
     # --- backend hooks (overridden by tests to inject failures) ---------------------------
 
     def _send_backend(self, message: can.Message) -> None:

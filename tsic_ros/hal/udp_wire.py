@@ -24,7 +24,7 @@ import time
 
 import msgpack
 
-__all__ = ['DATAGRAM_ERRORS', 'OWN_PENDING_MAX', 'Received', 'UdpWire']
+__all__ = ['DATAGRAM_ERRORS', 'OWN_PENDING_MAX', 'Received', 'UdpWire', 'pack']
 
 MAX_DATAGRAM = 4096
 # What unpacking a datagram that is no python-can frame raises (msgpack's format errors
@@ -54,6 +54,17 @@ class Received:
         self.is_error_frame = fields['is_error_frame']
 
 
+def pack(arbitration_id, data):
+    """The datagram of one classical 11-bit data frame: python-can's `pack_message` of
+    `can.Message(arbitration_id, data, is_extended_id=False)`, field for field and in its
+    order."""
+    return msgpack.packb({
+        'timestamp': 0.0, 'arbitration_id': arbitration_id, 'is_extended_id': False,
+        'is_remote_frame': False, 'is_error_frame': False, 'channel': None,
+        'dlc': len(data), 'data': data, 'is_fd': False, 'bitrate_switch': False,
+        'error_state_indicator': False}, use_bin_type=True)
+
+
 class UdpWire:
     """Frames as python-can's `udp_multicast` sends them, on that bus's socket.
 
@@ -79,18 +90,18 @@ class UdpWire:
 
         :raises OSError: from the socket (BlockingIOError when its buffer is full)
         """
-        # python-can's pack_message of can.Message(arbitration_id, data,
-        # is_extended_id=False), field for field and in its order.
-        blob = msgpack.packb({
-            'timestamp': 0.0, 'arbitration_id': arbitration_id, 'is_extended_id': False,
-            'is_remote_frame': False, 'is_error_frame': False, 'channel': None,
-            'dlc': len(data), 'data': data, 'is_fd': False, 'bitrate_switch': False,
-            'error_state_indicator': False}, use_bin_type=True)
+        blob = pack(arbitration_id, data)
         self._sock.sendto(blob, socket.MSG_DONTWAIT, self._destination)
         own = self._own
         if len(own) >= OWN_PENDING_MAX:
             own.clear()
         own[blob] = own.get(blob, 0) + 1
+
+    @property
+    def own_pending(self):
+        """Own datagrams sent and not yet received back (the record starts again past
+        OWN_PENDING_MAX different ones)."""
+        return sum(self._own.values())
 
     def recv(self, timeout_s):
         """The next datagram not sent by this wire, waiting at most `timeout_s` s.

@@ -490,6 +490,8 @@ class Actuator:
             raise ValueError(f'ts_s must be > 0, got {ts_s!r}')
         self.params = params
         self.ts_s = ts_s
+        self.substepped = 0
+        """Periods (or parts of a long one) stepped in sub-steps: not exactly."""
         self._h = ts_s / params.substeps
         self._half_b = 0.5 * params.backlash_rad
         self._rng = random.Random(params.seed)
@@ -585,6 +587,7 @@ class Actuator:
         if parts == 1:
             if not self._exact[t >= self._weight_from_s](self, tau_m_nm):
                 self._substeps(tau_m_nm, t, self._h)
+                self.substepped += 1
         else:
             # A long period is stepped in parts of at most EXACT_MAX_TS, each as a period.
             part = self.ts_s / parts
@@ -592,6 +595,7 @@ class Actuator:
                 t_k = t + k * part
                 if not self._exact[t_k >= self._weight_from_s](self, tau_m_nm):
                     self._substeps(tau_m_nm, t_k, part / self.params.substeps)
+                    self.substepped += 1
         self.t_s = t + self.ts_s
 
     def _substeps(self, tau_m_nm, t_s, h):
