@@ -3,7 +3,6 @@ that loses a change_state request or its answer, as rmw can when a server answer
 before it has matched the client (one layer: the rig's side of the services)."""
 
 import os
-import threading
 
 import pytest
 import rclpy
@@ -13,6 +12,7 @@ from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.executors import MultiThreadedExecutor
 from rclpy.task import Future
 
+from tsic_ros.nodes.inprocess import SpinThread
 from tsic_ros.tools import rig as rig_tool
 
 DOMAIN = 230 + os.getpid() % 2  # apart from the other tests' 1..229
@@ -38,10 +38,9 @@ class StandInController:
                                  callback_group=group)
         self.node.create_service(GetState, '/controller/get_state', self._get,
                                  callback_group=group)
-        self._executor = MultiThreadedExecutor(num_threads=4, context=self._context)
-        self._executor.add_node(self.node)
-        self._thread = threading.Thread(target=self._executor.spin, daemon=True)
-        self._thread.start()
+        executor = MultiThreadedExecutor(num_threads=4, context=self._context)
+        executor.add_node(self.node)
+        self._spin = SpinThread(executor)
 
     async def _change(self, request, response):
         self.requests += 1
@@ -58,7 +57,7 @@ class StandInController:
         return response
 
     def close(self):
-        self._executor.shutdown()
+        self._spin.close()
         self.node.destroy_node()
         rclpy.try_shutdown(context=self._context)
 

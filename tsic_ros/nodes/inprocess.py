@@ -32,6 +32,38 @@ def wait_for(condition, timeout_s, what):
         time.sleep(0.01)
 
 
+class SpinThread:
+    """A thread that spins `executor` until :meth:`close`, which then shuts it down.
+
+    Not `executor.spin()` in the thread and `executor.shutdown()` from another one:
+    shutdown destroys the executor's guard condition and its iterator right after it
+    wakes the spinning thread, which may still be using them (rclpy #968), and that thread
+    then dies with a traceback. Here the thread leaves its loop before the shutdown.
+
+    :param executor: an rclpy executor with its nodes added
+    :param poll_s: wall s each spin waits at most, so the thread sees a close that soon
+    """
+
+    def __init__(self, executor, poll_s=0.05):
+        self.executor = executor
+        self._poll_s = poll_s
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        executor, stop, poll_s = self.executor, self._stop, self._poll_s
+        while not stop.is_set() and executor.context.ok():
+            executor.spin_once(timeout_sec=poll_s)
+
+    def close(self, timeout_s=5.0):
+        """Stop spinning (waiting at most `timeout_s` for the thread), shut the executor
+        down. Safe to call more than once."""
+        self._stop.set()
+        self._thread.join(timeout_s)
+        self.executor.shutdown()
+
+
 def trajectory_msg(joint, points):
     """JointTrajectory through (t_s, position_rad[, velocity_rad_s]) points."""
     msg = JointTrajectory()
@@ -89,8 +121,7 @@ class InProcessRig:
         self.executor = SingleThreadedExecutor(context=self.context)
         for node in (self.plant, self.controller, self.probe):
             self.executor.add_node(node)
-        self._spin = threading.Thread(target=self.executor.spin, daemon=True)
-        self._spin.start()
+        self._spin = SpinThread(self.executor)
         self._closed = False
 
     @property
@@ -129,8 +160,7 @@ class InProcessRig:
         self.controller.trigger_deactivate()
         # Stop spinning before cleanup destroys the controller's entities: the executor's
         # thread would otherwise wait on a guard condition that is gone (a traceback).
-        self.executor.shutdown()
-        self._spin.join(5.0)
+        self._spin.close()
         self.controller.trigger_cleanup()  # closes the controller's bus
         self.plant.close()
         for node in (self.controller, self.plant, self.probe):
