@@ -58,10 +58,11 @@ class SpinThread:
 
     def close(self, timeout_s=5.0):
         """Stop spinning (waiting at most `timeout_s` for the thread), shut the executor
-        down. Safe to call more than once."""
+        down; True if the thread had left its loop by then. Safe to call more than once."""
         self._stop.set()
         self._thread.join(timeout_s)
         self.executor.shutdown()
+        return not self._thread.is_alive()
 
 
 def trajectory_msg(joint, points):
