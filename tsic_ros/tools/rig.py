@@ -73,7 +73,9 @@ PORT_BASE, PORT_SPAN = 25000, 7700
 START_TIMEOUT_S = 60.0    # each process's start-up, wall s (slow host, first imports)
 STOP_TIMEOUT_S = 20.0     # SIGINT, then this long before SIGKILL
 SPIN_S = 0.05
-RESEND_S = 5.0  # a parameter request unanswered this long (wall s) is sent again
+# A request unanswered this long (wall s): a query is sent again, a lifecycle transition
+# is checked with get_state first (Rig.call, Rig.change_state).
+RESEND_S = 5.0
 # Start order; stopped in STOP_ORDER: the controller first (its last frames disable the
 # drive), then the recorder (it takes what is in flight) with the plant.
 NODES = ('plant', 'recorder', 'controller')
